@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from groundstation.controllers import CONTROLLERS, SystemState, make_controller
-from groundstation.mission import load_mission
-from groundstation.setpoint import thrust_to_setpoint
+from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
+from groundstation.core.setpoint import thrust_to_setpoint
+from groundstation.missions import load_mission
 
 
 def states(n: int, seed: int = 0) -> list[SystemState]:

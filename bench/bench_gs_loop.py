@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.mission import load_mission
-from groundstation.recorder import iter_messages, read_log
-from groundstation.sim import dump_toml, fly_emulated
+from groundstation.flightlog.recorder import iter_messages, read_log
+from groundstation.missions import load_mission
+from sim_bridge.stack import dump_toml, fly_emulated
 
 
 def hold_mission(name: str, rate_hz: float, duration_s: float, workdir: Path):

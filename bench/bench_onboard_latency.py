@@ -46,16 +46,18 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import all as mavlink
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# Test-only fakes live under tests/support (not installed).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from onboard import px4  # noqa: E402
-from onboard.testing import (  # noqa: E402
+from support.mavfakes import (  # noqa: E402
     LOOPBACK,
     FakeAutopilot,
     FakeGroundStation,
     RouterProcess,
     wait_until,
 )
+
+from onboard import px4  # noqa: E402
 
 GOAL_P99_MS = 0.5
 GOAL_CPU_PCT = 5.0

@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation.recorder import FlightRecorder, read_log  # noqa: E402
+from groundstation.flightlog.recorder import FlightRecorder, read_log  # noqa: E402
 
 
 def tick_messages(k: int, rng: np.random.Generator) -> list[tuple[str, dict]]:
@@ -221,7 +221,7 @@ KILL_WRITER = """
 import sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[3])
-from groundstation.recorder import FlightRecorder
+from groundstation.flightlog.recorder import FlightRecorder
 from bench_recorder import tick_messages
 rec = FlightRecorder(sys.argv[1]).open()
 rng = np.random.default_rng(2)

@@ -23,11 +23,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 from pymavlink import mavutil
 
-from sim_bridge.testing import EmulatorProcess
+# Test-only helpers live under tests/support (not installed).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from support.emulator import EmulatorProcess  # noqa: E402
 
 _TICK = os.sysconf("SC_CLK_TCK")
 
@@ -62,7 +66,7 @@ def world_only_cpu(seconds: float) -> float:
     import select
     import socket
 
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
     from sim_bridge.physics.world import World
 
     mission = load_mission("indoor")

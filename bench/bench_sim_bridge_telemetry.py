@@ -12,14 +12,19 @@ Run: ``.venv/bin/python bench/bench_sim_bridge_telemetry.py [--seconds 10]``
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 from pymavlink import mavutil
 
 from sim_bridge.config import TelemetryConfig
-from sim_bridge.testing import EmulatorProcess
+
+# Test-only helpers live under tests/support (not installed).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from support.emulator import EmulatorProcess  # noqa: E402
 
 STREAMS = {
     "HEARTBEAT": "heartbeat_hz",

@@ -6,8 +6,8 @@ Run: .venv/bin/python bench/bench_simulate.py
 
 from __future__ import annotations
 
-from groundstation.mission import load_mission
-from groundstation.simulate import simulate
+from groundstation.missions import load_mission
+from sim_bridge.simulate import simulate
 
 
 def main() -> None:

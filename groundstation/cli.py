@@ -1,8 +1,10 @@
-"""``groundstation``: the mission CLI.
+"""``groundstation``: the mission CLI, and TwinLift's one composition root.
 
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
-``run(args) -> int``; this file only wires them together, importing lazily so
-that ``groundstation simulate`` does not pay for MAVSDK or MQTT imports.
+``run(args) -> int``; this file only maps command names to modules, importing
+lazily so that ``groundstation simulate`` does not pay for MAVSDK or MQTT imports.
+It is the one place where a lower package names a higher one: ``simulate`` and
+``sim`` put controller and plant together, so they live in :mod:`sim_bridge`.
 """
 
 from __future__ import annotations
@@ -13,11 +15,14 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("groundstation.simulate", "fly a mission offline against the physics world"),
-    "sim": ("groundstation.sim", "fly a mission on the emulated stack (broker, emulator, sensor)"),
-    "fly": ("groundstation.flight", "fly real or emulated vehicles at the mission's addresses"),
-    "replay": ("groundstation.replay", "Table I and plots from a flight log (MCAP)"),
-    "missions": ("groundstation.mission", "list the built-in missions or print one"),
+    "simulate": ("sim_bridge.simulate", "fly a mission offline against the physics world"),
+    "sim": ("sim_bridge.stack", "fly a mission on the emulated stack (broker, emulator, sensor)"),
+    "fly": (
+        "groundstation.flight.runner",
+        "fly real or emulated vehicles at the mission's addresses",
+    ),
+    "replay": ("groundstation.flightlog.replay", "Table I and plots from a flight log (MCAP)"),
+    "missions": ("groundstation.missions", "list the built-in missions or print one"),
 }
 
 

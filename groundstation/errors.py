@@ -1,27 +1,34 @@
-"""Exceptions of the ground station, one hierarchy under :class:`TwinLiftError`."""
+"""Exceptions of the ground station, one hierarchy under :class:`GroundStationError`.
+
+:class:`GroundStationError` derives from :class:`twinlift.errors.TwinLiftError`, the root
+of every TwinLift package; a wrong value in a mission is a :class:`MissionError`, which is
+also a :class:`twinlift.errors.ConfigError` naming the dotted key.
+"""
 
 from __future__ import annotations
 
-__all__ = ["TwinLiftError", "ModelSingularityError", "MissionError", "ControllerError"]
+from twinlift.errors import ConfigError, TwinLiftError
+
+__all__ = [
+    "TwinLiftError",
+    "GroundStationError",
+    "ModelSingularityError",
+    "MissionError",
+    "ControllerError",
+]
 
 
-class TwinLiftError(Exception):
-    """Base class of every error TwinLift's ground station raises on purpose."""
+class GroundStationError(TwinLiftError):
+    """Base class of every error the ground station raises on purpose."""
 
 
-class ModelSingularityError(TwinLiftError, ValueError):
+class ModelSingularityError(GroundStationError, ValueError):
     """A configuration where the paper's model breaks down (d_p -> 0, L -> 0, unreachable)."""
 
 
-class MissionError(TwinLiftError, ValueError):
+class MissionError(GroundStationError, ConfigError):
     """A mission file that is wrong; ``key`` names the dotted key at fault."""
 
-    def __init__(self, key: str, message: str, *, source: str | None = None) -> None:
-        self.key = key
-        self.source = source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{key}: {message}" if key else f"{where}{message}")
 
-
-class ControllerError(TwinLiftError):
+class ControllerError(GroundStationError):
     """A controller that cannot produce an output (unknown name, bad gains, bad input)."""

@@ -24,10 +24,11 @@ Example (all keys optional; command-line options override them)::
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from onboard.endpoints import EndpointSpec, parse_endpoint
 from onboard.errors import ConfigError

@@ -2,27 +2,17 @@
 
 from __future__ import annotations
 
+from twinlift.errors import ConfigError as TwinLiftConfigError
+from twinlift.errors import TwinLiftError
 
-class OnboardError(Exception):
+
+class OnboardError(TwinLiftError):
     """Base class of every error raised by :mod:`onboard`."""
 
 
-class ConfigError(OnboardError, ValueError):
-    """A configuration value is wrong.
-
-    Parameters
-    ----------
-    key
-        Dotted key of the offending value (``router.watchdog.timeout_s``) or
-        the command-line option (``--fc``).
-    message
-        What is wrong with it.
-    """
-
-    def __init__(self, key: str, message: str) -> None:
-        super().__init__(f"{key}: {message}")
-        self.key = key
-        self.message = message
+class ConfigError(OnboardError, TwinLiftConfigError):
+    """A configuration value is wrong; ``key`` is its dotted key (``router.watchdog.timeout_s``)
+    or the command-line option (``--fc``)."""
 
 
 class EndpointError(ConfigError):

@@ -8,7 +8,7 @@ Its own HOLD, TAKEOFF and LAND modes use :mod:`sim_bridge.position_control`.
 
 Everything runs in sim time (``world.t``): the bridge calls :meth:`Autopilot.handle`
 for each received message and :meth:`Autopilot.update` before every physics
-step. Frames are converted only with :mod:`groundstation.frames`, here at the
+step. Frames are converted only with :mod:`groundstation.core.frames`, here at the
 MAVLink boundary: the world is ENU/FLU, MAVLink NED/FRD.
 """
 
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from groundstation.frames import (
+from groundstation.core.frames import (
     enu_to_ned,
     euler_from_quat_ned,
     flu_to_frd,

@@ -18,7 +18,7 @@ import sys
 from typing import Any
 
 from sim_bridge.config import EmulatorConfig
-from sim_bridge.errors import EmulatorConfigError, SimBridgeError
+from twinlift.errors import TwinLiftError
 
 __all__ = ["main", "build_parser"]
 
@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(mission_name: str) -> tuple[Any, EmulatorConfig]:
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
 
     mission = load_mission(mission_name)
     return mission, EmulatorConfig.from_dict(mission.raw.get("emulator"))
@@ -90,8 +90,9 @@ def _load(mission_name: str) -> tuple[Any, EmulatorConfig]:
 
 def _make_world(mission: Any, on_ground: bool, seed: int) -> Any:
     from sim_bridge.physics.world import World
+    from sim_bridge.plant import world_config
 
-    world = World(mission.world_config(), seed)
+    world = World(world_config(mission), seed)
     yaw = tuple(math.radians(y) for y in mission.start.yaw_deg)
     world.reset((mission.start.xi1, mission.start.xi2), on_ground=on_ground, yaw=yaw)
     return world
@@ -150,10 +151,11 @@ def _run(args: argparse.Namespace) -> int:
 
 def _params(args: argparse.Namespace) -> int:
     from sim_bridge.bridge import hover_thrust
+    from sim_bridge.plant import world_config
     from sim_bridge.px4_params import default_param_specs
 
     mission, config = _load(args.mission)
-    wcfg = mission.world_config()
+    wcfg = world_config(mission)
     for i, vcfg in enumerate(config.vehicles):
         v = wcfg.vehicles[i]
         specs = default_param_specs(
@@ -177,12 +179,10 @@ def _config(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from groundstation.errors import TwinLiftError
-
     args = build_parser().parse_args(argv)
     try:
         return {"run": _run, "params": _params, "config": _config}[args.command](args)
-    except (EmulatorConfigError, TwinLiftError, SimBridgeError, ValueError) as e:
+    except (TwinLiftError, ValueError) as e:
         _error(str(e))
         return 2
     except KeyboardInterrupt:

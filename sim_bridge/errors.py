@@ -1,20 +1,18 @@
-"""Exceptions of the emulator, one hierarchy under :class:`SimBridgeError`."""
+"""Exceptions of the emulator, one hierarchy under :class:`SimBridgeError` (a ``TwinLiftError``)."""
 
 from __future__ import annotations
+
+from twinlift.errors import ConfigError, TwinLiftError
 
 __all__ = ["SimBridgeError", "EmulatorConfigError", "ParamError", "LinkError", "ImuPortError"]
 
 
-class SimBridgeError(Exception):
+class SimBridgeError(TwinLiftError):
     """Base class of every error the emulator raises on purpose."""
 
 
-class EmulatorConfigError(SimBridgeError, ValueError):
+class EmulatorConfigError(SimBridgeError, ConfigError):
     """A wrong ``[emulator]`` table or command-line value; ``key`` names the dotted key."""
-
-    def __init__(self, key: str, message: str) -> None:
-        self.key = key
-        super().__init__(f"{key}: {message}" if key else message)
 
 
 class ParamError(SimBridgeError, ValueError):

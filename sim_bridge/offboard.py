@@ -17,7 +17,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation.frames import q_ned_frd_to_enu_flu
+from groundstation.core.frames import q_ned_frd_to_enu_flu
 
 __all__ = [
     "Verdict",

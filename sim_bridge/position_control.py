@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.frames import quat_to_rotation, rotation_to_quat
+from groundstation.core.frames import quat_to_rotation, rotation_to_quat
 
 __all__ = ["PositionGains", "PositionController", "thrust_curve", "inverse_thrust_curve"]
 

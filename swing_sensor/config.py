@@ -15,11 +15,12 @@ import os
 import re
 import stat
 import tempfile
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
+
+import tomllib
 
 from swing_sensor.calibration import Calibration, StillnessLimits
 from swing_sensor.errors import ConfigError

@@ -7,6 +7,9 @@ ground station can import those modules without this one.
 
 from __future__ import annotations
 
+from twinlift.errors import ConfigError as TwinLiftConfigError
+from twinlift.errors import TwinLiftError
+
 __all__ = [
     "BrokerError",
     "CalibrationError",
@@ -17,29 +20,13 @@ __all__ = [
 ]
 
 
-class SwingSensorError(Exception):
+class SwingSensorError(TwinLiftError):
     """Base class of the swing sensor's own errors."""
 
 
-class ConfigError(SwingSensorError, ValueError):
-    """A configuration value is wrong.
-
-    Parameters
-    ----------
-    key : str
-        Dotted name of the offending key (``"calibration.offset_rad"``).
-    message : str
-        What is wrong with it.
-    source : str, optional
-        Where the value came from (a file path, ``"[swing_sensor]"``).
-    """
-
-    def __init__(self, key: str, message: str, source: str | None = None) -> None:
-        self.key = key
-        self.message = message
-        self.source = source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{key}: {message}")
+class ConfigError(SwingSensorError, TwinLiftConfigError):
+    """A configuration value is wrong: ``key`` (``"calibration.offset_rad"``), ``message``
+    and ``source`` (a file path, ``"[swing_sensor]"``)."""
 
 
 class CalibrationError(SwingSensorError):

@@ -6,6 +6,7 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from support.emulator import AutopilotHarness
 
 from sim_bridge.config import VioConfig
 from sim_bridge.px4 import (
@@ -15,7 +16,6 @@ from sim_bridge.px4 import (
     encode_custom_mode,
     mode_from_custom,
 )
-from sim_bridge.testing import AutopilotHarness
 
 ACCEPTED, DENIED, UNSUPPORTED = (
     mavlink.MAV_RESULT_ACCEPTED,

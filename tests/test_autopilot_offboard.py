@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from support.emulator import AutopilotHarness
 
-from groundstation.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
+from groundstation.core.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
 from sim_bridge.offboard import SetpointStream, Verdict, check_attitude_target
 from sim_bridge.px4 import FlightMode
-from sim_bridge.testing import AutopilotHarness
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)  # NED/FRD identity: level, facing north
 

@@ -7,8 +7,9 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from support.emulator import AutopilotHarness
 
-from groundstation.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
+from groundstation.core.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
 from sim_bridge.errors import ParamError
 from sim_bridge.params import (
     PARAM_TYPE_FLOAT,
@@ -18,7 +19,6 @@ from sim_bridge.params import (
     decode_param_value,
     encode_param_value,
 )
-from sim_bridge.testing import AutopilotHarness
 
 
 def test_table_checks_values() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from groundstation.controllers import (
+from groundstation.core.controllers import (
     AdaptiveController,
     AdaptiveGains,
     Controller,
@@ -14,8 +14,8 @@ from groundstation.controllers import (
     SystemState,
     make_controller,
 )
+from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.errors import ControllerError
-from groundstation.model import DualLiftModel, ModelParams
 
 P = ModelParams()
 MODEL = DualLiftModel(P)
@@ -111,7 +111,7 @@ def test_deterministic_and_reset():
 
 
 def make_controller_for(name):
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
 
     return make_controller(name, load_mission("indoor"))
 
@@ -174,7 +174,7 @@ def test_pid_feedforward_and_integrator_clamp():
 
 
 def test_unknown_controller_name():
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
 
     with pytest.raises(ControllerError, match="adaptive, pid"):
         make_controller("lqr", load_mission("indoor"))
@@ -188,7 +188,7 @@ def test_bad_gains_rejected():
 
 
 def test_a_stalled_loop_does_not_integrate_over_the_stall():
-    from groundstation.controllers.base import MAX_STEP_S
+    from groundstation.core.controllers.base import MAX_STEP_S
 
     s = random_states(1, seed=21)[0]
     a = AdaptiveController(P, AdaptiveGains(), XI1_D, XI2_D)

@@ -32,10 +32,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from groundstation.logschema import expected_rates  # noqa: E402
-from groundstation.mission import load_mission  # noqa: E402
-from groundstation.recorder import channel_rates, iter_messages, read_log  # noqa: E402
-from groundstation.sim import dump_toml  # noqa: E402
+from groundstation.flightlog.recorder import channel_rates, iter_messages, read_log  # noqa: E402
+from groundstation.flightlog.schema import expected_rates  # noqa: E402
+from groundstation.missions import load_mission  # noqa: E402
+from sim_bridge.stack import dump_toml  # noqa: E402
 
 VENV_BIN = Path(sys.executable).parent
 OFFBOARD_MAIN = 6
@@ -569,7 +569,7 @@ def test_ctrl_c_mid_flight_lands_and_closes_the_log(procs, tmp_path):
 @pytest.mark.parametrize("controller", ["adaptive", "pid"])
 def test_logged_flight_replays_through_a_fresh_controller(paper_flights, controller):
     """Controllers are pure and deterministic: the log's inputs give the log's outputs again."""
-    from groundstation.replay import rerun_controller
+    from groundstation.flightlog.replay import rerun_controller
 
     doc = paper_flights["indoor"]["docs"][controller]
     r = rerun_controller(doc["log"])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import frames
+from groundstation.core import frames
 
 A = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]], dtype=float)  # ENU -> NED
 B = np.diag([1.0, -1.0, -1.0])  # FRD -> FLU (and back)

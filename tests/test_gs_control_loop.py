@@ -12,7 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from groundstation.control_loop import (
+from groundstation.core.controllers.base import ControlOutput
+from groundstation.core.frames import q_ned_frd_to_enu_flu
+from groundstation.core.setpoint import SetpointLimits, ThrustModel
+from groundstation.flight.config import LimitsConfig, PolicyConfig
+from groundstation.flight.loop import (
     ControlLoop,
     DeadlineSchedule,
     PolicyTracker,
@@ -23,13 +27,9 @@ from groundstation.control_loop import (
     judge_inputs,
     sleep_until,
 )
-from groundstation.controllers.base import ControlOutput
-from groundstation.flightconfig import LimitsConfig, PolicyConfig
-from groundstation.frames import q_ned_frd_to_enu_flu
-from groundstation.recorder import encode_message
-from groundstation.setpoint import SetpointLimits, ThrustModel
-from groundstation.swing_link import SwingReading
-from groundstation.vehicle_link import AttitudeSample, StateSample
+from groundstation.flight.swing_link import SwingReading
+from groundstation.flight.vehicle_link import AttitudeSample, StateSample
+from groundstation.flightlog.recorder import encode_message
 from swing_sensor.payload import SwingSample
 
 pytestmark = pytest.mark.timeout(60)

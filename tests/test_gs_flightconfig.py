@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from groundstation.errors import TwinLiftError
-from groundstation.flightconfig import FlightConfig, FlightConfigError, parse_host_port
+from groundstation.flight.config import FlightConfig, FlightConfigError, parse_host_port
 
 
 def test_defaults_fly_the_emulator():

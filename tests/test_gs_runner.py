@@ -16,11 +16,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from groundstation.flight import MissionRunner
-from groundstation.flightconfig import FlightConfig, FlightSettings, LinksConfig
-from groundstation.mission import load_mission
-from groundstation.setpoint import ThrustModel
-from groundstation.vehicle_link import AttitudeSample, StateSample, VehicleStatus
+from groundstation.core.setpoint import ThrustModel
+from groundstation.flight.config import FlightConfig, FlightSettings, LinksConfig
+from groundstation.flight.runner import MissionRunner
+from groundstation.flight.vehicle_link import AttitudeSample, StateSample, VehicleStatus
+from groundstation.missions import load_mission
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -209,7 +209,7 @@ def test_hover_start_ramps_instead_of_jumping():
     ],
 )
 def test_preflight_refuses_inconsistent_landed_states(on_ground, landed, words):
-    from groundstation.flight import PreflightError
+    from groundstation.flight.runner import PreflightError
 
     runner, _, _ = _runner(on_ground=on_ground, landed=landed)
     with pytest.raises(PreflightError, match=words):
@@ -217,7 +217,7 @@ def test_preflight_refuses_inconsistent_landed_states(on_ground, landed, words):
 
 
 def test_preflight_refuses_slow_offboard_loss_failsafe():
-    from groundstation.flight import PreflightError
+    from groundstation.flight.runner import PreflightError
 
     runner, _, _ = _runner(on_ground=False, params={**PARAMS, "COM_OF_LOSS_T": 2.0})
     with pytest.raises(PreflightError, match="vehicle 1: COM_OF_LOSS_T 2 s"):
@@ -251,7 +251,7 @@ def test_matching_thrust_model_keeps_the_missions():
 
 
 def test_preflight_wait_ends_on_ctrl_c():
-    from groundstation.flight import PreflightError
+    from groundstation.flight.runner import PreflightError
 
     runner, _, _ = _runner(on_ground=False, preflight_timeout_s=30.0)
     runner.vehicles[1].status.health_ok = False  # would wait the whole 30 s

@@ -8,15 +8,17 @@ import os
 import re
 import sys
 import time
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
 
-from groundstation.flight import truth_message
-from groundstation.mission import load_mission
-from groundstation.sim import ChildProcess, SimError, dump_toml
-from groundstation.view import LiveView, ViewSnapshot, render
+from groundstation.flight.runner import truth_message
+from groundstation.flight.view import LiveView, ViewSnapshot, render
+from groundstation.missions import load_mission
+from twinlift.errors import ConfigError
+from twinlift.procs import ChildProcess, ChildProcessError
+from twinlift.tables import dump_toml
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -27,7 +29,7 @@ def test_dump_toml_round_trips_a_mission():
     raw["emulator"] = {"vehicle1": {"gcs_port": 5}, "telemetry": {"heartbeat_hz": 20.0}}
     text = dump_toml(raw)
     assert tomllib.loads(text) == raw
-    with pytest.raises(SimError, match="world.x: cannot write nan"):
+    with pytest.raises(ConfigError, match="world.x: cannot write nan"):
         dump_toml({"world": {"x": math.nan}})
 
 
@@ -37,14 +39,14 @@ def test_child_wait_line_and_its_errors():
         assert c.wait_line(re.compile(r"hello (\d+)"), 10).group(1) == "42"
         assert c.wait_line("hello 4", 10)  # a str is literal
         with pytest.raises(
-            SimError, match="talker exited with 0 before printing 'never':\nhello 42"
+            ChildProcessError, match="talker exited with 0 before printing 'never':\nhello 42"
         ):
             c.wait_line("never", 10)
     finally:
         c.stop()
     silent = ChildProcess("mute", [sys.executable, "-c", "import time; time.sleep(30)"]).start()
     try:
-        with pytest.raises(SimError, match="mute: no 'ready' within 0.3 s"):
+        with pytest.raises(ChildProcessError, match="mute: no 'ready' within 0.3 s"):
             silent.wait_line("ready", 0.3)
     finally:
         silent.stop()
@@ -86,7 +88,7 @@ def test_child_stop_kills_its_whole_group_even_if_it_ignores_sigterm(tmp_path):
 
 
 def test_missing_program_is_a_clear_error():
-    with pytest.raises(SimError, match="nope: cannot start /nonexistent/prog"):
+    with pytest.raises(ChildProcessError, match="nope: cannot start /nonexistent/prog"):
         ChildProcess("nope", ["/nonexistent/prog"]).start()
 
 

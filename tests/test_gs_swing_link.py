@@ -8,7 +8,7 @@ import time
 import aiomqtt
 import pytest
 
-from groundstation.swing_link import SwingLink, SwingLinkError
+from groundstation.flight.swing_link import SwingLink, SwingLinkError
 from swing_sensor.broker import Broker
 from swing_sensor.payload import (
     SAMPLE_TOPIC,

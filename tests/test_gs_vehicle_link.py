@@ -20,12 +20,12 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from groundstation.frames import (  # noqa: E402
+from groundstation.core.frames import (  # noqa: E402
     q_enu_flu_to_ned_frd,
     q_ned_frd_to_enu_flu,
     quat_from_euler_ned,
 )
-from groundstation.vehicle_link import (  # noqa: E402
+from groundstation.flight.vehicle_link import (  # noqa: E402
     VehicleCommandError,
     VehicleConnectError,
     VehicleLinkError,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.metrics import anti_swing_time, format_table, table_one
+from groundstation.core.metrics import anti_swing_time, format_table, table_one
 
 T = np.arange(0, 25.0 + 1e-9, 0.01)
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from groundstation.errors import MissionError
-from groundstation.mission import builtin_names, load_mission
+from groundstation.missions import builtin_names, load_mission
+from twinlift.errors import ConfigError
 
 
 def test_builtins_are_the_papers_experiments():
@@ -37,7 +38,7 @@ def test_builtins_are_the_papers_experiments():
 def indoor_text():
     from importlib import resources
 
-    return resources.files("groundstation.missions").joinpath("indoor.toml").read_text()
+    return resources.files("groundstation.missions.builtin").joinpath("indoor.toml").read_text()
 
 
 def write(tmp_path, text):
@@ -77,9 +78,23 @@ def test_wrong_mission_names_the_key(tmp_path, indoor_text, old, new, key, words
     assert key in msg and words in msg and str(path) in msg
 
 
-def test_world_section_errors_name_the_key(tmp_path, indoor_text):
+def test_world_and_sensor_tables_belong_to_the_emulator(tmp_path, indoor_text):
+    from sim_bridge.physics.errors import WorldConfigError
+    from sim_bridge.plant import sensor_noise, world_config
+
     path = write(tmp_path, indoor_text.replace("[world]", "[world]\nbogus_key = 1", 1))
-    with pytest.raises(MissionError, match=r"world\.bogus_key"):
+    mission = load_mission(path)  # the mission's own tables are fine
+    with pytest.raises(WorldConfigError, match=r"m\.toml: world\.bogus_key: unknown key"):
+        world_config(mission)
+    path = write(tmp_path, indoor_text.replace("seed = 1", "seed = 1\nsead = 2", 1))
+    with pytest.raises(ConfigError, match=r"sensors\.sead: unknown key \(did you mean 'seed'\?\)"):
+        sensor_noise(load_mission(path))
+
+
+def test_not_utf8_mission_is_a_clear_error(tmp_path, indoor_text):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(indoor_text.replace("paper", "pap\xe9r").encode("latin-1"))
+    with pytest.raises(MissionError, match=r"latin1\.toml: not UTF-8 text \(byte \d+, line 1\)"):
         load_mission(path)
 
 

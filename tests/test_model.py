@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.errors import ModelSingularityError
-from groundstation.model import DualLiftModel, ModelParams
 
 PARAMS = ModelParams()  # the paper's vehicles
 MODEL = DualLiftModel(PARAMS)
@@ -191,7 +191,7 @@ def test_non_finite_input_raises_not_nan():
 
 def test_generated_code_matches_symbolic_derivation():
     sympy = pytest.importorskip("sympy", reason="sympy is a test dependency")
-    from groundstation import derivation
+    from groundstation.core import derivation
 
     s = derivation.derive()
     rng = np.random.default_rng(5)
@@ -220,7 +220,7 @@ def test_generated_file_is_current():
     pytest.importorskip("sympy", reason="sympy is a test dependency")
     from pathlib import Path
 
-    from groundstation import derivation
+    from groundstation.core import derivation
 
     committed = Path(derivation.__file__).with_name("_model_generated.py").read_text()
-    assert committed == derivation.generate(), "run: python -m groundstation.derivation"
+    assert committed == derivation.generate(), "run: python -m groundstation.core.derivation"

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
+from support.mavfakes import pty_pair
 
 from onboard import px4
 from onboard.config import RouterConfig
 from onboard.endpoints import SerialLink, UdpLink, _UdpProtocol, parse_endpoint
 from onboard.framing import MavFramer
 from onboard.router import Router
-from onboard.testing import pty_pair
 from onboard.watchdog import WatchdogConfig, WatchdogState
 
 pytestmark = pytest.mark.timeout(30)

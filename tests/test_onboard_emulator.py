@@ -9,11 +9,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import support.emulator as sim_testing  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink
+from support.mavfakes import LOOPBACK, FakeGroundStation, Received, RouterProcess, wait_until
 
 from onboard import px4
-from onboard.testing import LOOPBACK, FakeGroundStation, Received, RouterProcess, wait_until
-from sim_bridge import testing as sim_testing  # noqa: E402
 
 TIMEOUT = 0.3
 pytestmark = pytest.mark.timeout(90)

@@ -10,9 +10,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
-
-from onboard import px4
-from onboard.testing import (
+from support.mavfakes import (
     LOOPBACK,
     FakeAutopilot,
     FakeGroundStation,
@@ -20,6 +18,8 @@ from onboard.testing import (
     RouterProcess,
     wait_until,
 )
+
+from onboard import px4
 
 TIMEOUT = 0.3
 SLACK = 0.05  # the acceptance bound: trip within timeout + 50 ms, as the router measures it

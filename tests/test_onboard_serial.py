@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
+from support.mavfakes import MavSocket, RouterProcess, pty_pair, wait_until
 
 from onboard.framing import MavFramer
-from onboard.testing import MavSocket, RouterProcess, pty_pair, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,9 +10,9 @@ import socket
 import aiomqtt
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
+from support.mavfakes import LOOPBACK, MavSocket, RouterProcess, wait_until
 
 from onboard.status import status_topic
-from onboard.testing import LOOPBACK, MavSocket, RouterProcess, wait_until
 from swing_sensor.broker import Broker
 
 pytestmark = pytest.mark.timeout(60)

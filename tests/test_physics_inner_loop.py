@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.frames import quat_multiply
+from groundstation.core.frames import quat_multiply
 from sim_bridge.physics import World, WorldConfig
 
 START = [(-1.0, -0.3, 2.54), (-0.6, 1.0, 2.54)]

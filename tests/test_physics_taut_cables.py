@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from groundstation.frames import quat_multiply
+from groundstation.core.frames import quat_multiply
 from sim_bridge.physics import World, WorldConfig
 
 PAPER_START = [(-1.0, -0.3, 2.54), (-0.6, 1.0, 2.54)]  # the paper's indoor start, 1 m higher

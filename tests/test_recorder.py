@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from groundstation import logschema
-from groundstation.recorder import (
+from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.recorder import (
     FlightRecorder,
     LogReadError,
     MessageValidationError,
@@ -310,7 +310,7 @@ def test_never_overwrites_an_existing_log(tmp_path):
 
 
 def test_file_name_from_log_dir_mission_and_controller(tmp_path):
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
 
     mission = load_mission("indoor")
     with (

@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation import logschema
-from groundstation.recorder import read_log
+from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.recorder import read_log
 
 WRITER = textwrap.dedent(
     """
     import signal, sys, time
     import numpy as np
-    from groundstation.recorder import FlightRecorder
+    from groundstation.flightlog.recorder import FlightRecorder
 
     path, mode = sys.argv[1], sys.argv[2]
     rec = FlightRecorder(path, mission="crash", controller="pid").open()

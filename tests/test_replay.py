@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from groundstation.cli import main as cli_main
-from groundstation.metrics import table_one
-from groundstation.recorder import FlightRecorder, read_log
-from groundstation.replay import ReplayError, flight_tables
+from groundstation.core.metrics import table_one
+from groundstation.flightlog.recorder import FlightRecorder, read_log
+from groundstation.flightlog.replay import ReplayError, flight_tables
 
 TARGET1 = np.array([1.0, -0.7, 1.8])
 TARGET2 = np.array([1.4, 0.6, 1.8])
@@ -313,7 +313,7 @@ def test_plots_are_written(tmp_path, flight, capsys):
 
 
 def test_pid_log_has_no_drag_plot(tmp_path):
-    from groundstation.plots import plot_flight
+    from groundstation.flightlog.plots import plot_flight
 
     path = tmp_path / "pid.mcap"
     write_synthetic_flight(path, truth=False, controller="pid")

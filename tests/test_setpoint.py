@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import frames
-from groundstation.setpoint import SetpointLimits, ThrustModel, thrust_to_setpoint
+from groundstation.core import frames
+from groundstation.core.setpoint import SetpointLimits, ThrustModel, thrust_to_setpoint
 
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 MODEL = ThrustModel(max_thrust_n=40.0, curve=0.3)

@@ -19,8 +19,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
-
-from sim_bridge.testing import EmulatorProcess, free_udp_ports
+from support.emulator import EmulatorProcess, free_udp_ports
 
 pytestmark = pytest.mark.timeout(90)
 

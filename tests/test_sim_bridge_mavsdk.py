@@ -20,9 +20,9 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import Attitude
 from mavsdk.plugins.telemetry import FlightMode, LandedState
+from support.emulator import EmulatorProcess
 
-from groundstation.frames import euler_from_quat_ned
-from sim_bridge.testing import EmulatorProcess
+from groundstation.core.frames import euler_from_quat_ned
 
 pytestmark = pytest.mark.timeout(120)
 

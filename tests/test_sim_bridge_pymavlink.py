@@ -15,10 +15,10 @@ import time
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
+from support.emulator import EmulatorProcess
 
 from sim_bridge.params import decode_param_value
 from sim_bridge.px4 import FlightMode, decode_custom_mode
-from sim_bridge.testing import EmulatorProcess
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -12,12 +12,12 @@ import time
 
 import pytest
 import serial
+from support.emulator import EmulatorProcess
 
-from groundstation.mission import load_mission
+from groundstation.missions import load_mission
 from sim_bridge.bridge import Bridge
 from sim_bridge.config import EmulatorConfig
 from sim_bridge.physics.world import World
-from sim_bridge.testing import EmulatorProcess
 from sim_bridge.truth import decode_truth
 from swing_sensor.witmotion import FrameParser, FrameType
 

@@ -9,8 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from groundstation.mission import load_mission
-from groundstation.simulate import simulate
+from groundstation.missions import load_mission
+from sim_bridge.plant import world_config
+from sim_bridge.simulate import simulate
 
 
 @pytest.fixture(scope="module", params=["indoor", "outdoor"])
@@ -20,11 +21,9 @@ def mission(request):
 
 def calm(mission):
     """The mission with its mean wind removed (gusts kept)."""
-    import dataclasses
-
-    world = dict(mission.world)
+    world = dict(mission.table("world"))
     world["wind"] = {**world.get("wind", {}), "mean": [0.0, 0.0, 0.0]}
-    return dataclasses.replace(mission, world=world)
+    return mission.with_tables(world=world)
 
 
 @pytest.mark.parametrize("controller", ["adaptive", "pid"])
@@ -101,10 +100,10 @@ def test_cli_bad_mission_names_key(tmp_path):
 def test_adaptive_controller_as_printed_is_blown_off_target_by_steady_wind():
     """Phi_hat is proportional to velocities: at rest only Kp e opposes the wind's drag."""
     m = load_mission("outdoor")
-    wind = np.asarray(m.world_config().wind.mean)
+    wind = np.asarray(world_config(m).wind.mean)
     assert np.linalg.norm(wind) > 0.5
     r = simulate(m, "adaptive", 25.0)
-    cfg = m.world_config()
+    cfg = world_config(m)
     kp = np.asarray(m.control.adaptive.kp)
     for i, xi, target in ((0, r.xi1, m.target.xi1), (1, r.xi2, m.target.xi2)):
         offset = xi[r.t >= 20.0].mean(axis=0) - target

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 import swing_sensor
 from swing_sensor.calibration import Calibration

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from groundstation.model import DualLiftModel, ModelParams
+from groundstation.core.model import DualLiftModel, ModelParams
 from sim_bridge.physics import World, WorldConfig
 
 DURATION = 2.0

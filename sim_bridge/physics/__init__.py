@@ -1,7 +1,7 @@
 """The emulator's physics world: two quadrotors, two cables and a point-mass cargo.
 
 This package is the plant. It is deliberately independent of the ground
-station's model (``groundstation.model``): Cartesian rigid bodies, cables as
+station's model (``groundstation.core.model``): Cartesian rigid bodies, cables as
 tension-only constraints, so that comparing the two is a real test.
 
 Contract used by the rest of TwinLift (world frame ENU, z up; bodies FLU;

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from sim_bridge.errors import SimBridgeError
+from twinlift.errors import ConfigError
+
 __all__ = [
     "PhysicsError",
     "WorldConfigError",
@@ -11,25 +14,15 @@ __all__ = [
 ]
 
 
-class PhysicsError(Exception):
+class PhysicsError(SimBridgeError):
     """Base class of every error the physics world raises."""
 
 
-class WorldConfigError(PhysicsError, ValueError):
+class WorldConfigError(PhysicsError, ConfigError):
     """A world configuration value is missing, of the wrong type or out of range.
 
-    Parameters
-    ----------
-    key
-        Dotted key of the offending value, e.g. ``world.cargo.mass``.
-    message
-        What is wrong with it.
+    ``key`` is the dotted key of the offending value, e.g. ``world.cargo.mass``.
     """
-
-    def __init__(self, key: str, message: str) -> None:
-        super().__init__(f"{key}: {message}")
-        self.key = key
-        self.message = message
 
 
 class WorldStateError(PhysicsError, ValueError):

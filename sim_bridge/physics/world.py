@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.frames import rotation_to_quat
+from groundstation.core.frames import rotation_to_quat
 from sim_bridge.physics.config import WorldConfig
 from sim_bridge.physics.constraints import (
     CABLE,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation._model_generated import geometry_terms, gravity_terms, jacobian_rate_terms
+from groundstation.core._model_generated import geometry_terms, gravity_terms, jacobian_rate_terms
 from groundstation.errors import ModelSingularityError
 
 __all__ = ["DualLiftModel", "Geometry", "ModelParams", "ModelSingularityError", "check_geometry"]

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from groundstation.controllers.base import ControlOutput, SystemState, checked_array, step_dt
+from groundstation.core.controllers.base import ControlOutput, SystemState, checked_array, step_dt
+from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.errors import ControllerError
-from groundstation.model import DualLiftModel, ModelParams
 
 __all__ = ["AdaptiveController", "AdaptiveGains"]
 

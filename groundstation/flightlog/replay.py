@@ -1,6 +1,6 @@
 """``groundstation replay LOG``: the paper's Table I (and plots) from a flight log.
 
-Table I is computed with :func:`groundstation.metrics.table_one` twice when
+Table I is computed with :func:`groundstation.core.metrics.table_one` twice when
 the log allows it:
 
 ``measured``
@@ -20,7 +20,7 @@ the log's metadata, else the controller's desired positions in
 ``/control/input``, else the mission TOML kept in the metadata.
 
 ``--rates`` lists every channel's message count and rate against the
-catalogue (:func:`groundstation.recorder.check_channel_rates`).
+catalogue (:func:`groundstation.flightlog.recorder.check_channel_rates`).
 
 The flight app prints its Table I with :func:`flight_tables` on the log it
 just wrote, so ``replay`` of that log prints the same table.
@@ -32,18 +32,18 @@ import argparse
 import json
 import math
 import sys
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 from numpy.typing import NDArray
 
-from groundstation import logschema
 from groundstation.errors import TwinLiftError
-from groundstation.recorder import (
+from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.recorder import (
     FlightLog,
     LogReadError,
     channel_rates,
@@ -103,7 +103,7 @@ class ReplayResult:
     """Table I of one log, per source, and what it was computed from."""
 
     log: FlightLog
-    tables: dict[str, Any]  # source -> groundstation.metrics.TableOne
+    tables: dict[str, Any]  # source -> groundstation.core.metrics.TableOne
     series: dict[str, FlightSeries]
     t0_ns: int
     t_end_ns: int
@@ -298,7 +298,7 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     LogReadError
         When ``log`` is a path that cannot be read.
     """
-    from groundstation.metrics import table_one
+    from groundstation.core.metrics import table_one
 
     if not isinstance(log, FlightLog):
         log = read_log(log)
@@ -337,8 +337,8 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     resets it (start of the transport phase), and given each recorded target. Controllers are pure
     and deterministic, so a faithful replay reproduces the logged outputs exactly.
     """
-    from groundstation.controllers import SystemState, make_controller
-    from groundstation.mission import load_mission_text
+    from groundstation.core.controllers import SystemState, make_controller
+    from groundstation.missions import load_mission_text
 
     flight = log if isinstance(log, FlightLog) else read_log(log)
     info = flight.metadata.get("twinlift", {})
@@ -426,7 +426,7 @@ def _rates_text(log: FlightLog) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.metrics import format_table
+    from groundstation.core.metrics import format_table
 
     results: list[ReplayResult] = []
     status = 0
@@ -437,7 +437,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"groundstation replay: {exc}", file=sys.stderr)
             status = 2 if isinstance(exc, LogReadError) else 1
     if args.plot and results:
-        from groundstation.plots import plot_flight
+        from groundstation.flightlog.plots import plot_flight
 
         for r in results:
             sub = Path(args.plot) if len(results) == 1 else Path(args.plot) / r.log.path.stem
@@ -473,7 +473,7 @@ def _json_safe(obj: Any) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``replay`` alone (``python -m groundstation.replay LOG``)."""
+    """Run ``replay`` alone (``python -m groundstation.flightlog.replay LOG``)."""
     parser = argparse.ArgumentParser(prog="groundstation replay", description=__doc__)
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -40,11 +40,11 @@ from typing import Any
 
 import numpy as np
 
-from groundstation import logschema
-from groundstation.control_loop import ControlLoop, LoopStats, TickResult
 from groundstation.errors import TwinLiftError
-from groundstation.flightconfig import FlightConfig, FlightConfigError, parse_host_port
-from groundstation.view import LiveView, ViewSnapshot
+from groundstation.flight.config import FlightConfig, FlightConfigError, parse_host_port
+from groundstation.flight.loop import ControlLoop, LoopStats, TickResult
+from groundstation.flight.view import LiveView, ViewSnapshot
+from groundstation.flightlog import schema as logschema
 
 __all__ = [
     "FlightError",
@@ -211,7 +211,7 @@ class MissionRunner:
     Parameters
     ----------
     mission
-        A :class:`groundstation.mission.Mission`.
+        A :class:`groundstation.missions.Mission`.
     controller_name
         ``adaptive`` or ``pid``.
     config
@@ -520,7 +520,7 @@ class MissionRunner:
         mission's ``[setpoint.vehicleN]`` model when the two differ by more than
         :data:`THRUST_MODEL_TOLERANCE` anywhere over the command range.
         """
-        from groundstation.setpoint import ThrustModel
+        from groundstation.core.setpoint import ThrustModel
 
         m = self.mission
         sysp = m.system
@@ -633,7 +633,7 @@ class MissionRunner:
         )
 
     def _start_loop(self, xi1_d: Any, xi2_d: Any) -> None:
-        from groundstation.controllers import make_controller
+        from groundstation.core.controllers import make_controller
 
         m = self.mission
         controller = make_controller(self.controller_name, m)
@@ -792,7 +792,7 @@ class MissionRunner:
 
     async def _leave_offboard(self, action: str) -> None:
         """Command ``action`` (land | hold) to both while the loop still streams, then stop it."""
-        from groundstation.vehicle_link import VehicleLinkError
+        from groundstation.flight.vehicle_link import VehicleLinkError
 
         mode = "LAND" if action == "land" else "HOLD"
         self._offboard_active = False
@@ -851,13 +851,13 @@ class MissionRunner:
 
     async def run(self) -> FlightResult:
         """Fly the mission; never raises for a flight problem (see ``FlightResult``)."""
-        from groundstation.swing_link import SwingLink
-        from groundstation.vehicle_link import VehicleLinks
+        from groundstation.flight.swing_link import SwingLink
+        from groundstation.flight.vehicle_link import VehicleLinks
 
         links = self.config.links
         rec_cm: Any = contextlib.nullcontext()
         if self.log_dir is not None:
-            from groundstation.recorder import FlightRecorder
+            from groundstation.flightlog.recorder import FlightRecorder
 
             rec_cm = FlightRecorder.for_mission(
                 self.mission,
@@ -979,7 +979,7 @@ class MissionRunner:
 
 def table_from_log(path: str | Path) -> dict[str, Any]:
     """Table I of a flight log per source (``measured``, ``truth``), as ``replay`` prints it."""
-    from groundstation.replay import flight_tables
+    from groundstation.flightlog.replay import flight_tables
 
     return dict(flight_tables(path).tables)
 
@@ -1080,7 +1080,7 @@ def result_doc(result: FlightResult, tables: dict[str, Any] | None = None) -> di
 
 def print_result(result: FlightResult, *, as_json: bool = False, stream: Any = None) -> None:
     """Print how the flight ended and its Table I (from the log)."""
-    from groundstation.metrics import format_table
+    from groundstation.core.metrics import format_table
 
     stream = stream or sys.stdout
     tables = _tables(result)
@@ -1103,7 +1103,7 @@ def print_result(result: FlightResult, *, as_json: bool = False, stream: Any = N
 def run(args: argparse.Namespace) -> int:
     """``groundstation fly``."""
     from groundstation.errors import MissionError
-    from groundstation.mission import load_mission
+    from groundstation.missions import load_mission
 
     try:
         mission = load_mission(args.mission)

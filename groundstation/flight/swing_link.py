@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from groundstation.errors import TwinLiftError
-from groundstation.flightconfig import parse_host_port
+from groundstation.flight.config import parse_host_port
 from swing_sensor.payload import (
     SAMPLE_TOPIC,
     STATUS_TOPIC,

@@ -17,12 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.controllers import CONTROLLERS, SystemState, make_controller
+from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
+from groundstation.core.metrics import PAPER_TABLE_ONE, TableOne, format_table, table_one
+from groundstation.core.setpoint import thrust_to_setpoint
 from groundstation.errors import TwinLiftError
-from groundstation.metrics import PAPER_TABLE_ONE, TableOne, format_table, table_one
-from groundstation.mission import Mission, load_mission
-from groundstation.setpoint import thrust_to_setpoint
-from sim_bridge.physics.errors import PhysicsError
+from groundstation.missions import Mission, load_mission
+from sim_bridge.physics import World
+from sim_bridge.plant import sensor_noise, world_config
 
 __all__ = ["SimulationResult", "simulate"]
 
@@ -51,17 +52,15 @@ def simulate(
     mission: Mission, controller_name: str, duration_s: float | None = None, seed: int | None = None
 ) -> SimulationResult:
     """Fly ``mission`` with the named controller against the physics world."""
-    from sim_bridge.physics import World  # the plant; imported here to keep the CLI light
-
     duration = mission.duration_s if duration_s is None else float(duration_s)
-    config = mission.world_config()
-    world = World(config, seed=mission.sensors.seed if seed is None else seed)
+    config = world_config(mission)
+    noise = sensor_noise(mission)
+    world = World(config, seed=noise.seed if seed is None else seed)
     yaw = [math.radians(y) for y in mission.start.yaw_deg]
     world.reset([mission.start.xi1, mission.start.xi2], on_ground=mission.start.on_ground, yaw=yaw)
     controller = make_controller(controller_name, mission)
     limits = mission.setpoint.limits
     models = mission.setpoint.thrust_models
-    noise = mission.sensors
     # A stream of its own: the world's wind draws from the same seed.
     rng = np.random.default_rng([noise.seed if seed is None else seed, 1])
 
@@ -156,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         mission = load_mission(args.mission)
         names = list(CONTROLLERS) if args.controller == "both" else [args.controller]
         results = {n: simulate(mission, n, args.duration, args.seed) for n in names}
-    except (TwinLiftError, PhysicsError) as exc:
+    except TwinLiftError as exc:
         print(f"groundstation simulate: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -174,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     dur = args.duration or mission.duration_s
     print(
         f"Table I, offline simulation of mission {mission.name!r} ({dur:g} s, seed "
-        f"{args.seed if args.seed is not None else mission.sensors.seed}); swing from truth"
+        f"{args.seed if args.seed is not None else sensor_noise(mission).seed}); swing from truth"
     )
     print(format_table(rows))
     for n, r in results.items():

@@ -13,7 +13,7 @@ u_i (world frame, N):
   ``[thrust_min, thrust_max]``.
 
 Saturations (tilt, thrust) are reported, never hidden. The attitude is given
-both in ENU/FLU and, through :mod:`groundstation.frames`, in NED/FRD.
+both in ENU/FLU and, through :mod:`groundstation.core.frames`, in NED/FRD.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.frames import q_enu_flu_to_ned_frd, rotation_to_quat, thrust_axis
+from groundstation.core.frames import q_enu_flu_to_ned_frd, rotation_to_quat, thrust_axis
 
 __all__ = ["Setpoint", "SetpointLimits", "ThrustModel", "thrust_to_setpoint"]
 

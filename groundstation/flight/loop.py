@@ -39,9 +39,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation.controllers.base import Controller, SystemState
-from groundstation.flightconfig import LimitsConfig, PolicyConfig
-from groundstation.setpoint import Setpoint, SetpointLimits, ThrustModel, thrust_to_setpoint
+from groundstation.core.controllers.base import Controller, SystemState
+from groundstation.core.setpoint import Setpoint, SetpointLimits, ThrustModel, thrust_to_setpoint
+from groundstation.flight.config import LimitsConfig, PolicyConfig
 
 __all__ = [
     "DeadlineSchedule",
@@ -420,7 +420,7 @@ def stale_since(
 
 
 class VehicleLike(Protocol):
-    """What the loop needs of a vehicle link (``groundstation.vehicle_link.VehicleLink``)."""
+    """What the loop needs of a vehicle link (``groundstation.flight.vehicle_link.VehicleLink``)."""
 
     state: Any
     attitude: Any
@@ -429,7 +429,7 @@ class VehicleLike(Protocol):
 
 
 class SwingLike(Protocol):
-    """What the loop needs of the swing link (``groundstation.swing_link.SwingLink``)."""
+    """What the loop needs of the swing link (``groundstation.flight.swing_link.SwingLink``)."""
 
     latest: Any  #: newest sample of any quality
     latest_ok: Any  #: newest sample of quality "ok" (the only kind fed as fresh)
@@ -483,7 +483,7 @@ class ControlLoop:
     swing
         The swing link.
     controller
-        Any :class:`groundstation.controllers.Controller`.
+        Any :class:`groundstation.core.controllers.Controller`.
     thrust_models, setpoint_limits
         Per vehicle: thrust curve and setpoint limits for ``thrust_to_setpoint``.
     yaw_enu

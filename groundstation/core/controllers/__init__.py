@@ -9,13 +9,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from groundstation.controllers.adaptive import AdaptiveController, AdaptiveGains
-from groundstation.controllers.base import Controller, ControlOutput, SystemState
-from groundstation.controllers.pid import PidController, PidGains
+from groundstation.core.controllers.adaptive import AdaptiveController, AdaptiveGains
+from groundstation.core.controllers.base import Controller, ControlOutput, SystemState
+from groundstation.core.controllers.pid import PidController, PidGains
 from groundstation.errors import ControllerError
 
 if TYPE_CHECKING:
-    from groundstation.mission import Mission
+    from groundstation.missions import Mission
 
 __all__ = [
     "CONTROLLERS",

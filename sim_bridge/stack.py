@@ -11,7 +11,7 @@ sequence on fresh stacks) the supervisor starts, on loopback and free ports:
 4. ``swing-sensor calibrate`` with the cargo at rest, then ``swing-sensor run``
    on the emulated IMU's pseudo-terminal;
 
-then flies the mission in this process (:mod:`groundstation.flight`) and
+then flies the mission in this process (:mod:`groundstation.flight.runner`) and
 tears everything down -- also on Ctrl-C, SIGTERM or when a child dies
 (each child in its own process group: SIGTERM, then SIGKILL after a
 deadline; children also get SIGTERM if this process dies, via PDEATHSIG).
@@ -25,31 +25,24 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import ctypes
 import json
-import math
-import os
 import re
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from groundstation.errors import TwinLiftError
+from sim_bridge.errors import SimBridgeError
+from twinlift.errors import TwinLiftError
+from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
+from twinlift.tables import dump_toml
 
 __all__ = [
     "SimError",
-    "ChildProcess",
     "EmulatedStack",
-    "dump_toml",
     "add_arguments",
     "run",
 ]
@@ -59,49 +52,8 @@ SIM_READY = "sim-bridge: ready"
 ROUTER_READY_RE = re.compile(r"onboard: ready fc=(\S+):(\d+)")
 
 
-class SimError(TwinLiftError):
+class SimError(SimBridgeError):
     """The emulated stack could not be started (the message names the process and its output)."""
-
-
-# --------------------------------------------------------------------------- TOML writing
-
-
-def _toml_value(v: Any, key: str) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise SimError(f"{key}: cannot write {v!r} to TOML")
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)  # JSON string escapes are valid TOML basic strings
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x, key) for x in v) + "]"
-    if hasattr(v, "tolist"):
-        return _toml_value(v.tolist(), key)
-    raise SimError(f"{key}: cannot write a {type(v).__name__} to TOML")
-
-
-def dump_toml(data: Mapping[str, Any]) -> str:
-    """TOML text of nested tables of scalars and arrays (enough for mission files)."""
-    lines: list[str] = []
-
-    def table(d: Mapping[str, Any], path: list[str]) -> None:
-        scalars = {k: v for k, v in d.items() if not isinstance(v, Mapping)}
-        subs = {k: v for k, v in d.items() if isinstance(v, Mapping)}
-        if path and (scalars or not subs):
-            lines.append(f"[{'.'.join(path)}]")
-        for k, v in scalars.items():
-            lines.append(f"{k} = {_toml_value(v, '.'.join([*path, k]))}")
-        if scalars:
-            lines.append("")
-        for k, v in subs.items():
-            table(v, [*path, k])
-
-    table(data, [])
-    return "\n".join(lines) + "\n"
 
 
 def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -112,166 +64,6 @@ def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[k] = v
     return out
-
-
-def free_udp_port() -> int:
-    """A UDP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-# --------------------------------------------------------------------------- children
-
-
-def _pdeathsig() -> None:  # pragma: no cover - runs in the child
-    # The child gets SIGTERM if the supervisor dies without tearing down.
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-def _console(name: str) -> list[str]:
-    """The console script ``name`` next to this interpreter (the venv), else ``python -m``."""
-    exe = Path(sys.executable).with_name(name)
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which(name)
-    if found:
-        return [found]
-    module = {
-        "sim-bridge": "sim_bridge.cli",
-        "swing-sensor": "swing_sensor.cli",
-        "onboard": "onboard.cli",
-    }
-    return [sys.executable, "-m", module[name]]
-
-
-class ChildProcess:
-    """One child in its own process group; its output is kept (tail) and scanned for lines.
-
-    Parameters
-    ----------
-    name
-        For messages (``sim-bridge``, ``swing-sensor``...).
-    argv
-        Command line.
-    essential
-        Whether its death must end the flight (the emulator) or only be reported
-        (the sensor, the broker, a router: the mission policy handles what follows).
-    """
-
-    def __init__(
-        self,
-        name: str,
-        argv: Sequence[str],
-        *,
-        essential: bool = True,
-        env: Mapping[str, str] | None = None,
-    ) -> None:
-        self.name = name
-        self.argv = list(argv)
-        self.essential = essential
-        self.env = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
-        self.proc: subprocess.Popen[str] | None = None
-        self.lines: deque[str] = deque(maxlen=200)
-        self.line_count = 0  # lines ever read (the deque keeps the last 200)
-        self._cond = threading.Condition()
-        self._reader: threading.Thread | None = None
-        self.stopping = False
-
-    def start(self) -> ChildProcess:
-        """Spawn it (stdout and stderr merged and read by a thread)."""
-        try:
-            self.proc = subprocess.Popen(
-                self.argv,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                text=True,
-                bufsize=1,
-                env=self.env,
-                start_new_session=True,
-                preexec_fn=_pdeathsig,
-            )
-        except OSError as e:
-            raise SimError(f"{self.name}: cannot start {self.argv[0]}: {e}") from e
-        self._reader = threading.Thread(target=self._read, name=f"{self.name}-out", daemon=True)
-        self._reader.start()
-        return self
-
-    def _read(self) -> None:
-        assert self.proc is not None and self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self.line_count += 1
-                self._cond.notify_all()
-        with self._cond:
-            self._cond.notify_all()
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc else None
-
-    @property
-    def returncode(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def tail(self, n: int = 15) -> str:
-        """The last ``n`` lines of its output."""
-        with self._cond:
-            return "\n".join(list(self.lines)[-n:])
-
-    def wait_line(self, pattern: re.Pattern[str] | str, timeout_s: float) -> re.Match[str]:
-        """Block until a line matches ``pattern`` (a ``str`` is literal); else SimError.
-
-        Lines printed before the call count too (as far as the kept tail reaches).
-        """
-        rx = re.compile(re.escape(pattern)) if isinstance(pattern, str) else pattern
-        deadline = time.monotonic() + timeout_s
-        seen = self.line_count - len(self.lines)
-        with self._cond:
-            while True:
-                fresh = min(self.line_count - seen, len(self.lines))
-                for line in list(self.lines)[len(self.lines) - fresh :]:
-                    m = rx.search(line)
-                    if m:
-                        return m
-                seen = self.line_count
-                reader_done = self._reader is None or not self._reader.is_alive()
-                if self.returncode is not None and reader_done:
-                    raise SimError(
-                        f"{self.name} exited with {self.returncode} before printing "
-                        f"{rx.pattern!r}:\n{self.tail()}"
-                    )
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise SimError(
-                        f"{self.name}: no {rx.pattern!r} within {timeout_s} s:\n{self.tail()}"
-                    )
-                self._cond.wait(min(left, 0.2))
-
-    def stop(self, timeout_s: float = 5.0) -> int | None:
-        """SIGTERM its process group, SIGKILL after ``timeout_s``; returns its exit code."""
-        self.stopping = True
-        if self.proc is None:
-            return None
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5.0)
-        else:
-            # It died on its own: its group may still hold grandchildren.
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.proc.pid, signal.SIGKILL)
-        if self._reader is not None:
-            self._reader.join(2.0)
-        return self.proc.returncode
 
 
 class EmulatedStack:
@@ -331,7 +123,7 @@ class EmulatedStack:
             fc_ports = []
             for i in range(2):
                 argv = [
-                    *_console("onboard"),
+                    *console_command("onboard"),
                     "router",
                     "--fc",
                     "udpin:127.0.0.1:0",
@@ -365,14 +157,16 @@ class EmulatedStack:
         raw.setdefault("mission", {})["name"] = self.mission.name
         self.mission_path = self.workdir / f"{self.mission.name}.toml"
         self.mission_path.write_text(dump_toml(raw))
-        emu = self._spawn("sim-bridge", [*_console("sim-bridge"), "run", str(self.mission_path)])
+        emu = self._spawn(
+            "sim-bridge", [*console_command("sim-bridge"), "run", str(self.mission_path)]
+        )
         self.imu_pty = emu.wait_line(IMU_PTY_RE, self.start_timeout_s).group(1)
         emu.wait_line(SIM_READY, self.start_timeout_s)
         sensor_cfg = self.workdir / "swing-sensor.toml"
         cal = ChildProcess(
             "swing-sensor calibrate",
             [
-                *_console("swing-sensor"),
+                *console_command("swing-sensor"),
                 "calibrate",
                 "--port",
                 self.imu_pty,
@@ -398,7 +192,7 @@ class EmulatedStack:
         self._spawn(
             "swing-sensor",
             [
-                *_console("swing-sensor"),
+                *console_command("swing-sensor"),
                 "run",
                 "--config",
                 str(sensor_cfg),
@@ -479,9 +273,9 @@ async def fly_emulated(
 
     ``on_runner(runner, stack)`` is called once the runner exists (benchmarks, tests).
     """
-    from groundstation.flight import MissionRunner, with_realtime
-    from groundstation.flightconfig import FlightConfig
-    from groundstation.mission import load_mission
+    from groundstation.flight.config import FlightConfig
+    from groundstation.flight.runner import MissionRunner, with_realtime
+    from groundstation.missions import load_mission
 
     with tempfile.TemporaryDirectory(prefix="twinlift-sim-") as tmp:
         loop = asyncio.get_running_loop()
@@ -541,7 +335,7 @@ async def fly_emulated(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation sim``."""
-    from groundstation.flight import add_realtime_argument
+    from groundstation.flight.runner import add_realtime_argument
 
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
     parser.add_argument("--controller", choices=("adaptive", "pid", "both"), default="adaptive")
@@ -562,11 +356,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation sim``."""
+    from groundstation.core.metrics import format_table
     from groundstation.errors import MissionError
-    from groundstation.flight import print_result, result_doc, table_from_log, with_realtime
-    from groundstation.flightconfig import FlightConfig, FlightConfigError
-    from groundstation.metrics import format_table
-    from groundstation.mission import load_mission
+    from groundstation.flight.config import FlightConfig, FlightConfigError
+    from groundstation.flight.runner import print_result, result_doc, table_from_log, with_realtime
+    from groundstation.missions import load_mission
 
     try:
         mission = load_mission(args.mission)
@@ -589,7 +383,7 @@ def run(args: argparse.Namespace) -> int:
                     realtime_priority=args.realtime_priority,
                 )
             )
-        except SimError as e:
+        except (SimError, ChildProcessError) as e:
             print(f"groundstation sim: {e}", file=sys.stderr)
             return 1
         results.append(result)

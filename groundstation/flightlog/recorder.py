@@ -4,7 +4,7 @@ Writing
 -------
 :class:`FlightRecorder` writes one MCAP file per flight: zstd chunks, JSON
 messages with jsonschema schemas, one channel per stream of
-:mod:`groundstation.logschema`, and a ``twinlift`` metadata record (mission
+:mod:`groundstation.flightlog.schema`, and a ``twinlift`` metadata record (mission
 TOML, versions, git revision, controller, start time)::
 
     with FlightRecorder.for_mission(mission, "adaptive", log_dir="logs") as rec:
@@ -62,9 +62,9 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation import logschema
 from groundstation.errors import TwinLiftError
-from groundstation.logschema import ChannelSpec
+from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.schema import ChannelSpec
 
 __all__ = [
     "RecorderError",
@@ -354,7 +354,7 @@ class FlightRecorder:
     extra_metadata
         More string key/values for the ``twinlift`` metadata record.
     extra_channels
-        Channels beyond :data:`groundstation.logschema.CATALOGUE`.
+        Channels beyond :data:`groundstation.flightlog.schema.CATALOGUE`.
     validate
         Check every message against its schema (slow; default: the environment
         variable ``TWINLIFT_LOG_VALIDATE``).
@@ -464,7 +464,7 @@ class FlightRecorder:
         log_dir: str | os.PathLike[str] = "logs",
         **kwargs: Any,
     ) -> FlightRecorder:
-        """A recorder for a :class:`groundstation.mission.Mission` flown by ``controller``.
+        """A recorder for a :class:`groundstation.missions.Mission` flown by ``controller``.
 
         Name, TOML text, path, targets and control rate come from the mission.
         """

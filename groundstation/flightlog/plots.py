@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from groundstation import logschema
+from groundstation.flightlog import schema as logschema
 
 if TYPE_CHECKING:
-    from groundstation.replay import ReplayResult
+    from groundstation.flightlog.replay import ReplayResult
 
 __all__ = ["plot_flight"]
 

@@ -1,8 +1,8 @@
 """MAVSDK 4 adapter: both vehicles through one ``Mavsdk`` instance.
 
 This is the ground station's only MAVLink boundary. Telemetry arrives in
-NED/FRD and leaves this module in ENU/FLU (``groundstation.frames``);
-setpoints arrive as NED/FRD quaternions (from ``groundstation.setpoint``) and
+NED/FRD and leaves this module in ENU/FLU (``groundstation.core.frames``);
+setpoints arrive as NED/FRD quaternions (from ``groundstation.core.setpoint``) and
 leave as one SET_ATTITUDE_TARGET per call.
 
 Why not ``Offboard.set_attitude``: MAVSDK re-sends the last offboard setpoint
@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from groundstation.core.frames import ned_to_enu, q_ned_frd_to_enu_flu
 from groundstation.errors import TwinLiftError
-from groundstation.frames import ned_to_enu, q_ned_frd_to_enu_flu
 
 __all__ = [
     "VehicleLinkError",

@@ -1,0 +1,1 @@
+"""The built-in missions (TOML): the paper's Section V experiments, exactly as printed."""

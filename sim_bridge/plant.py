@@ -1,0 +1,79 @@
+"""A mission's plant: the ``[world]`` and ``[sensors]`` tables, owned by the emulator.
+
+The controllers know a mission's ``[system]`` (what they believe); the physics
+world is what the vehicles, cables and cargo *are*. ``[world]`` maps onto
+:class:`~sim_bridge.physics.config.WorldConfig` (``vehicles`` and ``cables`` are lists
+of two tables), and whatever it leaves out defaults to the mission's ``[system]``
+(masses, cable lengths, g), so a plant equals its model unless a mission says
+otherwise. ``[sensors]`` is the offline simulator's measurement noise.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+from groundstation.missions import Mission
+from sim_bridge.errors import EmulatorConfigError
+from sim_bridge.physics.config import WorldConfig
+from sim_bridge.physics.errors import WorldConfigError
+from twinlift.tables import Table
+
+__all__ = ["SensorNoise", "world_config", "world_table", "sensor_noise"]
+
+
+def world_table(mission: Mission) -> dict[str, Any]:
+    """The ``[world]`` table with the mission's ``[system]`` filled in where it is silent."""
+    w = copy.deepcopy(mission.table("world"))
+    p = mission.system
+    w.setdefault("g", p.g)
+    vehicles = w.setdefault("vehicles", [{}, {}])
+    cables = w.setdefault("cables", [{}, {}])
+    if (
+        isinstance(vehicles, list)
+        and len(vehicles) == 2
+        and all(isinstance(v, dict) for v in vehicles)
+    ):
+        vehicles[0].setdefault("mass", p.m1)
+        vehicles[1].setdefault("mass", p.m2)
+    if isinstance(cables, list) and len(cables) == 2 and all(isinstance(c, dict) for c in cables):
+        cables[0].setdefault("length", p.l1)
+        cables[1].setdefault("length", p.l2)
+    cargo = w.setdefault("cargo", {})
+    if isinstance(cargo, dict):
+        cargo.setdefault("mass", p.mo)
+    return w
+
+
+def world_config(mission: Mission) -> WorldConfig:
+    """The physics world of ``mission``; a wrong ``[world]`` names the file and the key."""
+    try:
+        return WorldConfig.from_dict(world_table(mission))
+    except WorldConfigError as exc:
+        raise WorldConfigError(exc.key, exc.message, mission.source) from None
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Measurement noise of the offline simulator (1-sigma, seeded)."""
+
+    position_m: float = 0.0
+    velocity_mps: float = 0.0
+    swing_angle_deg: float = 0.0
+    swing_rate_dps: float = 0.0
+    seed: int = 0
+
+
+def sensor_noise(mission: Mission) -> SensorNoise:
+    """The ``[sensors]`` table of ``mission``."""
+    se = Table(mission.table("sensors"), "sensors", mission.source, error=EmulatorConfigError)
+    noise = SensorNoise(
+        position_m=se.number("position_noise_m", 0.0, lo=0.0, hi=1.0, hint=" m"),
+        velocity_mps=se.number("velocity_noise_mps", 0.0, lo=0.0, hi=1.0, hint=" m/s"),
+        swing_angle_deg=se.number("swing_angle_noise_deg", 0.0, lo=0.0, hi=10.0, hint=" deg"),
+        swing_rate_dps=se.number("swing_rate_noise_dps", 0.0, lo=0.0, hi=100.0, hint=" deg/s"),
+        seed=se.integer("seed", 0, lo=0, hi=2**31),
+    )
+    se.done()
+    return noise
