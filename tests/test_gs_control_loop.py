@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from groundstation.core.controllers.base import ControlOutput
-from groundstation.core.frames import q_ned_frd_to_enu_flu
 from groundstation.core.setpoint import SetpointLimits, ThrustModel
 from groundstation.flight.config import LimitsConfig, PolicyConfig
 from groundstation.flight.loop import (
@@ -198,6 +197,9 @@ class HoverController:
     def reset(self):
         self.seen.clear()
 
+    def set_reference(self, reference):
+        self.reference = reference
+
     def step(self, t, state):
         self.seen.append((t, state))
         return ControlOutput(
@@ -248,8 +250,8 @@ def test_tick_sends_one_setpoint_per_vehicle_and_records_every_channel():
     assert [len(x.sent) for x in v] == [1, 1]
     q, thrust = v[0].sent[0]
     assert thrust == pytest.approx(0.5)  # 20 N of a linear 40 N curve
-    # Straight up at yaw 0 (ENU, facing east) is the level attitude in ENU/FLU.
-    np.testing.assert_allclose(q_ned_frd_to_enu_flu(q), [1, 0, 0, 0], atol=1e-9)
+    # The link gets ENU/FLU (it converts at the MAVLink edge): straight up at yaw 0 is level.
+    np.testing.assert_allclose(q, [1, 0, 0, 0], atol=1e-9)
     state = loop.controller.seen[0][1]
     assert state.swing_angle == pytest.approx(0.05) and state.swing_rate == pytest.approx(-0.1)
     topics = [t for t, _ in records]

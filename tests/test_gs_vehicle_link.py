@@ -191,7 +191,7 @@ def test_one_setpoint_per_call_and_no_resend(two_fakes):
     async def main():
         async with VehicleLinks(_urls(ports), (1, 2), timeout_s=10) as (v1, v2):
             for _ in range(10):
-                v1.send_attitude_target(q_ned, 0.42)
+                v1.send_attitude_target(q_enu, 0.42)  # ENU/FLU in, NED/FRD on the wire
                 await asyncio.sleep(0.01)
             await _wait(lambda: len(f1.setpoints) >= 10, 2.0)
             stopped = time.monotonic()
@@ -205,7 +205,7 @@ def test_one_setpoint_per_call_and_no_resend(two_fakes):
             assert msg.thrust == pytest.approx(0.42, abs=1e-6)
             assert msg.type_mask == 7 and msg.target_system == 1
             with pytest.raises(VehicleLinkError, match="thrust"):
-                v1.send_attitude_target(q_ned, 1.5)
+                v1.send_attitude_target(q_enu, 1.5)
             with pytest.raises(VehicleLinkError, match="quaternion"):
                 v1.send_attitude_target([math.nan, 0, 0, 0], 0.5)
 

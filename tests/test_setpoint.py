@@ -34,8 +34,8 @@ def test_vertical_thrust_gives_level_attitude_with_yaw():
     assert math.atan2(R[1, 0], R[0, 0]) == pytest.approx(math.radians(30))
     assert sp.thrust == pytest.approx(MODEL.command(20.0))
     assert not sp.tilt_saturated and not sp.thrust_saturated
-    # NED/FRD: level, yaw measured from north
-    roll, pitch, yaw = frames.euler_from_quat_ned(sp.q_ned_frd)
+    # As the vehicle link sends it (NED/FRD): level, yaw measured from north
+    roll, pitch, yaw = frames.euler_from_quat_ned(frames.q_enu_flu_to_ned_frd(sp.q_enu_flu))
     assert abs(roll) < 1e-12 and abs(pitch) < 1e-12
     assert yaw == pytest.approx(math.radians(60))
 

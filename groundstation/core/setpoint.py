@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.core.frames import q_enu_flu_to_ned_frd, rotation_to_quat, thrust_axis
+from groundstation.core.frames import rotation_to_quat, thrust_axis
 
 __all__ = ["Setpoint", "SetpointLimits", "ThrustModel", "thrust_to_setpoint"]
 
@@ -96,7 +96,6 @@ class Setpoint:
     """One vehicle's attitude + normalised thrust setpoint."""
 
     q_enu_flu: Vec  #: desired attitude, ENU/FLU (w, x, y, z)
-    q_ned_frd: Vec  #: the same attitude in NED/FRD, for MAVLink
     thrust: float  #: normalised collective thrust 0..1
     collective_thrust_n: float  #: f_i = u_i . b before normalisation (N)
     thrust_axis: Vec  #: desired thrust axis after the tilt limit (ENU)
@@ -166,7 +165,6 @@ def thrust_to_setpoint(
     axis = np.array([ax, ay, az])
     return Setpoint(
         q_enu_flu=q_enu,
-        q_ned_frd=q_enu_flu_to_ned_frd(q_enu),
         thrust=thrust,
         collective_thrust_n=force,
         thrust_axis=axis,

@@ -40,8 +40,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from groundstation.core.controllers.base import Controller, SystemState
+from groundstation.core.references import Hold, Reference
 from groundstation.core.setpoint import Setpoint, SetpointLimits, ThrustModel, thrust_to_setpoint
 from groundstation.flight.config import LimitsConfig, PolicyConfig
+from groundstation.flight.vehicle_link import wire_attitude
 
 __all__ = [
     "DeadlineSchedule",
@@ -425,7 +427,7 @@ class VehicleLike(Protocol):
     state: Any
     attitude: Any
 
-    def send_attitude_target(self, q_ned_frd: Sequence[float], thrust: float) -> float: ...
+    def send_attitude_target(self, q_enu_flu: Sequence[float], thrust: float) -> float: ...
 
 
 class SwingLike(Protocol):
@@ -527,6 +529,8 @@ class ControlLoop:
         self.record = record
         self.stats = LoopStats()
         self.phase = "idle"
+        self.reference: Reference | None = None
+        #: The formation the reference asks for at the latest tick.
         self.target: tuple[Vec, Vec] | None = None
         self.t_mission0 = time.monotonic()
         self.on_tick: Callable[[TickResult], None] | None = None
@@ -544,11 +548,15 @@ class ControlLoop:
         self._last_t = None
 
     def set_target(self, xi1_d: Sequence[float], xi2_d: Sequence[float]) -> None:
-        """New desired positions for the controller (waypoints, takeoff, landing)."""
-        self.target = (np.asarray(xi1_d, dtype=float), np.asarray(xi2_d, dtype=float))
-        set_target = getattr(self.controller, "set_target", None)
-        if set_target is not None:
-            set_target(*self.target)
+        """Hold the formation ``(xi1_d, xi2_d)`` (waypoints, takeoff, landing)."""
+        self.set_reference(Hold(xi1_d, xi2_d))
+
+    def set_reference(self, reference: Reference) -> None:
+        """Have the controller follow ``reference`` (controller time: :meth:`restart_clock`)."""
+        self.reference = reference
+        self.controller.set_reference(reference)
+        now = self.reference.sample(0.0 if self._last_t is None else self._last_t)
+        self.target = (now.xi1_d, now.xi2_d)
 
     # -- one tick ---------------------------------------------------------------------------
 
@@ -629,6 +637,9 @@ class ControlLoop:
             else []
         )
 
+        if self.reference is not None:
+            ref = self.reference.sample(t)
+            self.target = (ref.xi1_d, ref.xi2_d)
         out = self.controller.step(t, state)
         self._last_t = t
         u = np.asarray(out.thrust_vectors, dtype=float)
@@ -654,8 +665,8 @@ class ControlLoop:
         latency = math.nan
         if decision.action == "continue":
             # Sent back to back: the two vehicles see the same tick.
-            t1 = v1.send_attitude_target(sp1.q_ned_frd, sp1.thrust)
-            t2 = v2.send_attitude_target(sp2.q_ned_frd, sp2.thrust)
+            t1 = v1.send_attitude_target(sp1.q_enu_flu, sp1.thrust)
+            t2 = v2.send_attitude_target(sp2.q_enu_flu, sp2.thrust)
             sent_at = (t1, t2)
             newest = max(s1.t_mono, s2.t_mono, a1.t_mono, a2.t_mono, sw.t_mono if sw else -math.inf)
             latency = t2 - newest
@@ -726,7 +737,7 @@ class ControlLoop:
                 {
                     "vehicle": i + 1,
                     "q_enu_flu": sp.q_enu_flu,
-                    "q_ned_frd": sp.q_ned_frd,
+                    "q_ned_frd": wire_attitude(sp.q_enu_flu),
                     "thrust_normalised": sp.thrust,
                     "collective_thrust_n": sp.collective_thrust_n,
                     "yaw_enu": self.yaw_enu[i],

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation.core.frames import ned_to_enu, q_ned_frd_to_enu_flu
+from groundstation.core.frames import ned_to_enu, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu
 from groundstation.errors import TwinLiftError
 
 __all__ = [
@@ -107,6 +107,11 @@ class VehicleStatus:
     health_ok: bool = False
     health: dict[str, bool] | None = None
     t_heartbeat: float = 0.0
+
+
+def wire_attitude(q_enu_flu: Sequence[float]) -> Vec:
+    """An attitude setpoint as it goes out over MAVLink: FRD body -> NED, ``(w, x, y, z)``."""
+    return q_enu_flu_to_ned_frd(q_enu_flu)
 
 
 def _setpoint_json(target_system: int, q_ned_frd: Sequence[float], thrust: float) -> str:
@@ -268,13 +273,13 @@ class VehicleLink:
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def send_attitude_target(self, q_ned_frd: Sequence[float], thrust: float) -> float:
+    def send_attitude_target(self, q_enu_flu: Sequence[float], thrust: float) -> float:
         """Send one SET_ATTITUDE_TARGET now; return the monotonic time it left.
 
         Parameters
         ----------
-        q_ned_frd
-            Attitude setpoint, FRD body -> NED, ``(w, x, y, z)``.
+        q_enu_flu
+            Attitude setpoint, FLU body -> ENU, ``(w, x, y, z)``; sent in NED/FRD.
         thrust
             Normalised collective thrust, 0..1.
 
@@ -287,8 +292,9 @@ class VehicleLink:
 
         if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
             raise VehicleLinkError(f"vehicle {self.index + 1}: thrust {thrust!r} outside 0..1")
-        if len(q_ned_frd) != 4 or not all(math.isfinite(c) for c in q_ned_frd):
-            raise VehicleLinkError(f"vehicle {self.index + 1}: bad quaternion {q_ned_frd!r}")
+        if len(q_enu_flu) != 4 or not all(math.isfinite(c) for c in q_enu_flu):
+            raise VehicleLinkError(f"vehicle {self.index + 1}: bad quaternion {q_enu_flu!r}")
+        q_ned_frd = wire_attitude(q_enu_flu)
         msg = MavlinkMessage(
             "SET_ATTITUDE_TARGET",
             0,

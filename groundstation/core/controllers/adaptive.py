@@ -24,7 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from groundstation.core.controllers.base import ControlOutput, SystemState, checked_array, step_dt
+from groundstation.core.controllers.base import (
+    ControlOutput,
+    ReferenceFollower,
+    SystemState,
+    checked_array,
+    step_dt,
+)
 from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.errors import ControllerError
 
@@ -59,7 +65,7 @@ class AdaptiveGains:
 
 
 @dataclass
-class AdaptiveController:
+class AdaptiveController(ReferenceFollower):
     """Nonlinear adaptive anti-swing controller of the paper.
 
     Parameters
@@ -87,12 +93,6 @@ class AdaptiveController:
         self._gamma = np.asarray(self.gains.gamma, float)
         self.reset()
 
-    def set_target(self, xi1_d: ArrayLike, xi2_d: ArrayLike) -> None:
-        """Change the target positions (waypoints); the estimates are kept."""
-        self.xi_d = np.concatenate(
-            [checked_array("xi1_d", xi1_d, (3,)), checked_array("xi2_d", xi2_d, (3,))]
-        )
-
     def reset(self) -> None:
         self._omega_hat = np.array(self.gains.omega0, dtype=float)
         self._t_prev = None
@@ -106,8 +106,9 @@ class AdaptiveController:
         q = state.q
         qd = state.qd
         P, G_t = self.model.controller_terms(q)
-        e = q[:6] - self.xi_d
-        e_dot = qd[:6]
+        ref = self.reference.sample(t)
+        e = q[:6] - ref.xi_d
+        e_dot = qd[:6] - ref.v_d
         theta_dot = qd[6]
         rho = P[:, :6]
         # Regressors (25)-(30): phi_j = [q'_j, xi_o'.rho_j + theta_s' rho_j.rho_7].

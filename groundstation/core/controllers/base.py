@@ -13,9 +13,18 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from groundstation.core.references import Hold, Reference
 from groundstation.errors import ControllerError
 
-__all__ = ["MAX_STEP_S", "ControlOutput", "Controller", "SystemState", "checked_array", "step_dt"]
+__all__ = [
+    "MAX_STEP_S",
+    "ControlOutput",
+    "Controller",
+    "ReferenceFollower",
+    "SystemState",
+    "checked_array",
+    "step_dt",
+]
 
 Vec = NDArray[np.float64]
 
@@ -92,12 +101,40 @@ class ControlOutput:
 
 @runtime_checkable
 class Controller(Protocol):
-    """State and time in, six thrust forces out."""
+    """State and time in, six thrust forces out, following a formation reference.
+
+    ``t`` is the controller's own time (s, monotonic within a run; zero when a
+    transport starts), the time base of the reference too.
+    """
 
     name: str
 
     def reset(self) -> None:
-        """Forget every internal state (estimates, integrators, last time)."""
+        """Forget every internal state (estimates, integrators, last time); keep the reference."""
+
+    def set_reference(self, reference: Reference) -> None:
+        """Follow ``reference`` from now on (a :class:`~groundstation.core.references.Hold`
+        for a fixed target); estimates and integrators are kept."""
 
     def step(self, t: float, state: SystemState) -> ControlOutput:
-        """One control tick at time ``t`` (s, monotonic within a run)."""
+        """One control tick at time ``t``."""
+
+
+class ReferenceFollower:
+    """The reference bookkeeping every controller shares.
+
+    ``set_target(xi1_d, xi2_d)`` is a :class:`~groundstation.core.references.Hold`.
+    """
+
+    reference: Reference
+
+    def set_reference(self, reference: Reference) -> None:
+        self.reference = reference
+        self._reference_changed()
+
+    def set_target(self, xi1_d: ArrayLike, xi2_d: ArrayLike) -> None:
+        """Hold the formation ``(xi1_d, xi2_d)`` (waypoints, targets)."""
+        self.set_reference(Hold(xi1_d, xi2_d))
+
+    def _reference_changed(self) -> None:
+        """Hook for controllers that precompute from the reference."""

@@ -19,7 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from groundstation.core.controllers.base import ControlOutput, SystemState, checked_array, step_dt
+from groundstation.core.controllers.base import (
+    ControlOutput,
+    ReferenceFollower,
+    SystemState,
+    step_dt,
+)
 from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.errors import ControllerError
 
@@ -45,7 +50,7 @@ class PidGains:
 
 
 @dataclass
-class PidController:
+class PidController(ReferenceFollower):
     """Per-axis PID on both quadrotor positions plus static feed-forward."""
 
     params: ModelParams
@@ -67,12 +72,10 @@ class PidController:
         self.set_target(self.xi1_d, self.xi2_d)
         self.reset()
 
-    def set_target(self, xi1_d: ArrayLike, xi2_d: ArrayLike) -> None:
-        """Change the targets; the feed-forward is recomputed there."""
-        self.xi_d = np.concatenate(
-            [checked_array("xi1_d", xi1_d, (3,)), checked_array("xi2_d", xi2_d, (3,))]
-        )
-        self.u_ff = self.model.cable_load(np.concatenate([self.xi_d, [0.0]]))
+    def _reference_changed(self) -> None:
+        # The static feed-forward: the cable load where the reference ends, cargo at rest.
+        end = self.reference.sample(self.reference.end_time).xi_d
+        self.u_ff = self.model.cable_load(np.concatenate([end, [0.0]]))
 
     def reset(self) -> None:
         self._integral = np.zeros(6)
@@ -80,8 +83,9 @@ class PidController:
 
     def step(self, t: float, state: SystemState) -> ControlOutput:
         q = state.q
-        e = q[:6] - self.xi_d
-        e_dot = state.qd[:6]
+        ref = self.reference.sample(t)
+        e = q[:6] - ref.xi_d
+        e_dot = state.qd[:6] - ref.v_d
         dt = step_dt(t, self._t_prev)
         self._integral = np.clip(self._integral + dt * e, -self._bound, self._bound)
         self._t_prev = t
