@@ -19,7 +19,7 @@ import numpy as np
 
 from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
 from groundstation.core.metrics import PAPER_TABLE_ONE, TableOne, format_table, table_one
-from groundstation.core.setpoint import thrust_to_setpoint
+from groundstation.core.setpoint import formation_setpoints
 from groundstation.errors import TwinLiftError
 from groundstation.missions import Mission, load_mission
 from sim_bridge.physics import World
@@ -95,10 +95,10 @@ def simulate(
             theta_rate + rate_noise,
         )
         out = controller.step(t, state)
-        for i in (0, 1):
-            sp = thrust_to_setpoint(
-                out.thrust_vectors[3 * i : 3 * i + 3], v[i].attitude, yaw[i], models[i], limits
-            )
+        setpoints = formation_setpoints(
+            out.thrust_vectors, (v[0].attitude, v[1].attitude), yaw, models, (limits, limits)
+        )
+        for i, sp in enumerate(setpoints):
             world.set_command(i, sp.q_enu_flu, sp.thrust)
             thr_log[k, i] = sp.thrust
             sat_log[k, i] = sp.tilt_saturated or sp.thrust_saturated

@@ -19,6 +19,7 @@ both in ENU/FLU and, through :mod:`groundstation.core.frames`, in NED/FRD.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.frames import rotation_to_quat, thrust_axis
 
-__all__ = ["Setpoint", "SetpointLimits", "ThrustModel", "thrust_to_setpoint"]
+__all__ = [
+    "Setpoint",
+    "SetpointLimits",
+    "ThrustModel",
+    "formation_setpoints",
+    "thrust_to_setpoint",
+]
 
 Vec = NDArray[np.float64]
 
@@ -171,4 +178,28 @@ def thrust_to_setpoint(
         tilt_deg=tilt_deg,
         tilt_saturated=tilt_saturated,
         thrust_saturated=thrust != command,
+    )
+
+
+def formation_setpoints(
+    thrust_vectors: ArrayLike,
+    attitudes: Sequence[ArrayLike],
+    yaws: Sequence[float],
+    thrust_models: Sequence[ThrustModel],
+    limits: Sequence[SetpointLimits],
+) -> tuple[Setpoint, Setpoint]:
+    """Both vehicles' setpoints from a controller's six thrust forces (:func:`thrust_to_setpoint`).
+
+    Parameters
+    ----------
+    thrust_vectors : array_like
+        ``[u1, u2]``, 6 forces (world ENU, N).
+    attitudes, yaws, thrust_models, limits
+        Per vehicle: current attitude (ENU/FLU), commanded yaw (ENU, rad), thrust curve,
+        setpoint limits.
+    """
+    u = np.asarray(thrust_vectors, dtype=float).reshape(6)
+    return (
+        thrust_to_setpoint(u[:3], attitudes[0], yaws[0], thrust_models[0], limits[0]),
+        thrust_to_setpoint(u[3:], attitudes[1], yaws[1], thrust_models[1], limits[1]),
     )

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from groundstation.core.controllers.base import Controller, SystemState
 from groundstation.core.references import Hold, Reference
-from groundstation.core.setpoint import Setpoint, SetpointLimits, ThrustModel, thrust_to_setpoint
+from groundstation.core.setpoint import Setpoint, SetpointLimits, ThrustModel, formation_setpoints
 from groundstation.flight.config import LimitsConfig, PolicyConfig
 from groundstation.flight.vehicle_link import wire_attitude
 
@@ -642,12 +642,12 @@ class ControlLoop:
             self.target = (ref.xi1_d, ref.xi2_d)
         out = self.controller.step(t, state)
         self._last_t = t
-        u = np.asarray(out.thrust_vectors, dtype=float)
-        sp1 = thrust_to_setpoint(
-            u[:3], a1.q_enu_flu, self.yaw_enu[0], self.thrust_models[0], self.setpoint_limits[0]
-        )
-        sp2 = thrust_to_setpoint(
-            u[3:], a2.q_enu_flu, self.yaw_enu[1], self.thrust_models[1], self.setpoint_limits[1]
+        sp1, sp2 = formation_setpoints(
+            out.thrust_vectors,
+            (a1.q_enu_flu, a2.q_enu_flu),
+            self.yaw_enu,
+            self.thrust_models,
+            self.setpoint_limits,
         )
         saturated = (
             sp1.tilt_saturated or sp1.thrust_saturated or sp2.tilt_saturated or sp2.thrust_saturated
