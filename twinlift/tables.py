@@ -24,7 +24,7 @@ import os
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 from twinlift.errors import ConfigError
 
@@ -174,6 +174,28 @@ class Table:
 
     # -- scalars ------------------------------------------------------------------------
 
+    @overload
+    def number(
+        self,
+        name: str,
+        default: None,
+        *,
+        lo: float | None = ...,
+        hi: float | None = ...,
+        hint: str = ...,
+    ) -> float | None: ...
+
+    @overload
+    def number(
+        self,
+        name: str,
+        default: float = ...,
+        *,
+        lo: float | None = ...,
+        hi: float | None = ...,
+        hint: str = ...,
+    ) -> float: ...
+
     def number(
         self,
         name: str,
@@ -182,11 +204,14 @@ class Table:
         lo: float | None = None,
         hi: float | None = None,
         hint: str = "",
-    ) -> float:
-        """A finite number within ``[lo, hi]``; ``hint`` (" kg ...") follows the range."""
+    ) -> float | None:
+        """A finite number within ``[lo, hi]``; ``hint`` (" kg ...") follows the range.
+
+        With ``default=None`` an absent key reads as None.
+        """
         v = self.get(name, default)
         if v is None and default is None:
-            return v  # type: ignore[no-any-return]
+            return None
         return self.check_number(name, v, lo=lo, hi=hi, hint=hint)
 
     def check_number(
@@ -203,11 +228,33 @@ class Table:
             raise self.error(name, f"must be a number, got {v!r}")
         if not math.isfinite(v):
             raise self.error(name, f"must be finite, got {v!r}")
-        v = float(v)
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
+        x = float(v)
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
             rng = f"[{-math.inf if lo is None else lo:g}, {math.inf if hi is None else hi:g}]"
-            raise self.error(name, f"{v:g} is outside the allowed range {rng}{hint}")
-        return v
+            raise self.error(name, f"{x:g} is outside the allowed range {rng}{hint}")
+        return x
+
+    @overload
+    def positive(
+        self,
+        name: str,
+        default: None,
+        *,
+        lo: float | None = ...,
+        hi: float | None = ...,
+        hint: str = ...,
+    ) -> float | None: ...
+
+    @overload
+    def positive(
+        self,
+        name: str,
+        default: float = ...,
+        *,
+        lo: float | None = ...,
+        hi: float | None = ...,
+        hint: str = ...,
+    ) -> float: ...
 
     def positive(
         self,
@@ -217,22 +264,32 @@ class Table:
         lo: float | None = None,
         hi: float | None = None,
         hint: str = "",
-    ) -> float:
-        """A number > 0 (then within ``[lo, hi]``)."""
+    ) -> float | None:
+        """A number > 0 (then within ``[lo, hi]``); ``default=None``: None when absent."""
         v = self.number(name, default)
-        if v is None and default is None:
-            return v  # type: ignore[no-any-return]
+        if v is None:
+            return None
         if v <= 0:
             raise self.error(name, f"must be positive, got {v:g}")
         return self.check_number(name, v, lo=lo, hi=hi, hint=hint)
 
+    @overload
+    def integer(
+        self, name: str, default: None, *, lo: int | None = ..., hi: int | None = ...
+    ) -> int | None: ...
+
+    @overload
+    def integer(
+        self, name: str, default: int = ..., *, lo: int | None = ..., hi: int | None = ...
+    ) -> int: ...
+
     def integer(
         self, name: str, default: Any = REQUIRED, *, lo: int | None = None, hi: int | None = None
-    ) -> int:
-        """An integer within ``[lo, hi]``."""
+    ) -> int | None:
+        """An integer within ``[lo, hi]``; ``default=None``: None when absent."""
         v = self.get(name, default)
         if v is None and default is None:
-            return v  # type: ignore[no-any-return]
+            return None
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error(name, f"must be an integer, got {v!r}")
         if (lo is not None and v < lo) or (hi is not None and v > hi):
@@ -244,15 +301,23 @@ class Table:
         return v
 
     def boolean(self, name: str, default: Any = REQUIRED) -> bool:
+        """``true`` or ``false``."""
         v = self.get(name, default)
         if not isinstance(v, bool):
             raise self.error(name, f"must be true or false, got {v!r}")
         return v
 
-    def string(self, name: str, default: Any = REQUIRED, *, non_empty: bool = False) -> str:
+    @overload
+    def string(self, name: str, default: None, *, non_empty: bool = ...) -> str | None: ...
+
+    @overload
+    def string(self, name: str, default: str = ..., *, non_empty: bool = ...) -> str: ...
+
+    def string(self, name: str, default: Any = REQUIRED, *, non_empty: bool = False) -> str | None:
+        """A string (not empty with ``non_empty``); ``default=None``: None when absent."""
         v = self.get(name, default)
         if v is None and default is None:
-            return v  # type: ignore[no-any-return]
+            return None
         if not isinstance(v, str):
             raise self.error(name, f"must be a string, got {v!r}")
         if non_empty and not v:
@@ -270,7 +335,7 @@ class Table:
 
     def host(self, name: str, default: Any = REQUIRED) -> str:
         """An IPv4 address."""
-        v = self.string(name, default)
+        v: str = self.string(name, default)
         try:
             ipaddress.IPv4Address(v)
         except ValueError:

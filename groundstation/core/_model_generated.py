@@ -6,10 +6,12 @@ against the derivation.
 """
 
 # ruff: noqa
+from __future__ import annotations
+
 from math import cos, sin, sqrt
 
 
-def geometry_terms(x1, y1, z1, x2, y2, z2, th, l1, l2):
+def geometry_terms(x1: float, y1: float, z1: float, x2: float, y2: float, z2: float, th: float, l1: float, l2: float) -> tuple[float, ...]:
     """d, d_p, d_m, L, xi_o (3), P_o row-major (21)."""
     t0 = z1 - z2
     t1 = t0**2
@@ -145,7 +147,7 @@ def geometry_terms(x1, y1, z1, x2, y2, z2, th, l1, l2):
     )
 
 
-def gravity_terms(x1, y1, z1, x2, y2, z2, th, l1, l2):
+def gravity_terms(x1: float, y1: float, z1: float, x2: float, y2: float, z2: float, th: float, l1: float, l2: float) -> tuple[float, ...]:
     """grad z_m (7), grad w (6), w = d_p L / d."""
     t0 = x1 - x2
     t1 = z1 - z2
@@ -210,7 +212,7 @@ def gravity_terms(x1, y1, z1, x2, y2, z2, th, l1, l2):
     )
 
 
-def jacobian_rate_terms(x1, y1, z1, x2, y2, z2, th, dx1, dy1, dz1, dx2, dy2, dz2, dth, l1, l2):
+def jacobian_rate_terms(x1: float, y1: float, z1: float, x2: float, y2: float, z2: float, th: float, dx1: float, dy1: float, dz1: float, dx2: float, dy2: float, dz2: float, dth: float, l1: float, l2: float) -> tuple[float, ...]:
     """dP_o/dt row-major (21)."""
     t0 = x1 - x2
     t1 = -t0

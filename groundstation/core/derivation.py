@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import sys
 from pathlib import Path
+from typing import Any
 
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
@@ -57,7 +58,7 @@ def cargo_position(q: list[sp.Symbol], l1: sp.Symbol, l2: sp.Symbol) -> dict[str
 
 
 @functools.cache
-def derive() -> dict[str, object]:
+def derive() -> dict[str, Any]:
     """Every symbolic quantity the numeric model needs."""
     q, qd, l1, l2 = symbols()
     geo = cargo_position(q, l1, l2)
@@ -84,7 +85,8 @@ def derive() -> dict[str, object]:
 def _emit(name: str, args: list[str], exprs: list[sp.Expr], doc: str) -> str:
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t"), optimizations="basic")
     printer = PythonCodePrinter({"standard": "python3", "fully_qualified_modules": False})
-    lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
+    params = ", ".join(f"{a}: float" for a in args)
+    lines = [f"def {name}({params}) -> tuple[float, ...]:", f'    """{doc}"""']
     for sym, expr in replacements:
         lines.append(f"    {sym} = {printer.doprint(expr)}")
     lines.append("    return (")
@@ -106,6 +108,7 @@ def generate() -> str:
         "``groundstation/core/derivation.py``); ``tests/test_model.py`` checks this file\n"
         'against the derivation.\n"""\n\n'
         "# ruff: noqa\n"
+        "from __future__ import annotations\n\n"
         "from math import cos, sin, sqrt\n\n\n"
     )
     body = [

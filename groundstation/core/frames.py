@@ -43,21 +43,30 @@ _Q_NED_FROM_ENU = np.array([0.0, _SQRT_HALF, _SQRT_HALF, 0.0])
 _Q_FLU_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
 
 
+def _floats(v: ArrayLike, n: int) -> list[float]:
+    """The ``n`` components of ``v`` as Python floats (ValueError for another shape)."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"expected {n} components, got shape {np.shape(v)}")
+    out: list[float] = a.tolist()
+    return out
+
+
 def enu_to_ned(v: ArrayLike) -> Vec:
     """Convert a world vector (position, velocity, force) from ENU to NED."""
-    x, y, z = np.asarray(v, dtype=float)
+    x, y, z = _floats(v, 3)
     return np.array([y, x, -z])
 
 
 def ned_to_enu(v: ArrayLike) -> Vec:
     """Convert a world vector from NED to ENU (the map is its own inverse)."""
-    n, e, d = np.asarray(v, dtype=float)
+    n, e, d = _floats(v, 3)
     return np.array([e, n, -d])
 
 
 def flu_to_frd(v: ArrayLike) -> Vec:
     """Convert a body vector (angular rate, torque) from FLU to FRD."""
-    x, y, z = np.asarray(v, dtype=float)
+    x, y, z = _floats(v, 3)
     return np.array([x, -y, -z])
 
 
@@ -66,8 +75,8 @@ frd_to_flu = flu_to_frd
 
 def quat_multiply(p: ArrayLike, q: ArrayLike) -> Vec:
     """Hamilton product ``p * q`` of two ``(w, x, y, z)`` quaternions."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
+    pw, px, py, pz = _floats(p, 4)
+    qw, qx, qy, qz = _floats(q, 4)
     return np.array(
         [
             pw * qw - px * qx - py * qy - pz * qz,
@@ -85,13 +94,11 @@ def _canonical(q: Vec) -> Vec:
 
 def q_enu_flu_to_ned_frd(q: ArrayLike) -> Vec:
     """Attitude of an FLU body in ENU, as the attitude of its FRD body in NED."""
-    q = np.asarray(q, dtype=float)
     return _canonical(quat_multiply(quat_multiply(_Q_NED_FROM_ENU, q), _Q_FLU_FROM_FRD))
 
 
 def q_ned_frd_to_enu_flu(q: ArrayLike) -> Vec:
     """Attitude of an FRD body in NED, as the attitude of its FLU body in ENU."""
-    q = np.asarray(q, dtype=float)
     # Both fixed rotations are half turns, hence their own inverses.
     return _canonical(quat_multiply(quat_multiply(_Q_NED_FROM_ENU, q), _Q_FLU_FROM_FRD))
 
@@ -106,7 +113,7 @@ yaw_ned_to_enu = yaw_enu_to_ned  # the map is its own inverse
 
 def quat_to_rotation(q: ArrayLike) -> NDArray[np.float64]:
     """Rotation matrix of a unit quaternion ``(w, x, y, z)``."""
-    w, x, y, z = q
+    w, x, y, z = _floats(q, 4)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -118,13 +125,15 @@ def quat_to_rotation(q: ArrayLike) -> NDArray[np.float64]:
 
 def thrust_axis(q: ArrayLike) -> tuple[float, float, float]:
     """Body +z of attitude ``q`` in the world frame: the third column of ``R(q)`` (scalar math)."""
-    w, x, y, z = (float(v) for v in q)
+    w, x, y, z = _floats(q, 4)
     return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
 
 
 def rotation_to_quat(R: ArrayLike) -> Vec:
     """Unit quaternion ``(w, x, y, z)``, w >= 0, of a rotation matrix (Shepperd's method)."""
     R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"expected a 3 x 3 rotation matrix, got shape {R.shape}")
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -169,7 +178,7 @@ def quat_from_euler_ned(roll: float, pitch: float, yaw: float) -> Vec:
 
 def euler_from_quat_ned(q: ArrayLike) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw; radians) of a NED/FRD quaternion."""
-    w, x, y, z = q
+    w, x, y, z = _floats(q, 4)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -40,10 +42,10 @@ class TableOne:
     e_xi2: tuple[float, float, float]
     final_error_m: tuple[float, float]
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict (``nan`` becomes ``None``)."""
 
-        def clean(v):
+        def clean(v: Any) -> Any:
             if isinstance(v, (list, tuple)):
                 return [clean(x) for x in v]
             if isinstance(v, float) and not math.isfinite(v):
@@ -151,7 +153,7 @@ def _fmt(v: float | None, spec: str = ".2f") -> str:
     return format(v, spec)
 
 
-def _vec(v) -> str:
+def _vec(v: Iterable[float | None]) -> str:
     return "[" + ", ".join(_fmt(x) for x in v) + "]"
 
 

@@ -34,6 +34,7 @@ from groundstation.errors import ModelSingularityError
 __all__ = ["DualLiftModel", "Geometry", "ModelParams", "ModelSingularityError", "check_geometry"]
 
 Vec = NDArray[np.float64]
+Q7 = tuple[float, float, float, float, float, float, float]
 
 #: Below these the model's coordinates are singular (one quadrotor above the
 #: other, or the cables in line): the model refuses instead of returning NaN.
@@ -111,16 +112,16 @@ class DualLiftModel:
         self._gravity_base = np.array([0.0, 0.0, p.m1 * p.g, 0.0, 0.0, p.m2 * p.g, 0.0])
 
     # -- geometry ---------------------------------------------------------------------------
-    def _geometry_raw(self, q: ArrayLike) -> tuple[tuple, tuple]:
+    def _geometry_raw(self, q: ArrayLike) -> tuple[tuple[float, ...], Q7]:
         """Validated generated terms of ``q``, and ``q`` as a tuple of floats."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (7,):
+        qa = np.asarray(q, dtype=float)
+        if qa.shape != (7,):
             raise ValueError(
-                f"q must have 7 entries [x1, y1, z1, x2, y2, z2, theta_s], got {q.shape}"
+                f"q must have 7 entries [x1, y1, z1, x2, y2, z2, theta_s], got {qa.shape}"
             )
         p = self.params
-        qt = tuple(float(v) for v in q)
-        x1, y1, z1, x2, y2, z2, th = qt
+        x1, y1, z1, x2, y2, z2, th = (float(v) for v in qa)
+        qt = (x1, y1, z1, x2, y2, z2, th)
         dx, dy, dz = x2 - x1, y2 - y1, z2 - z1
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         d_p = math.sqrt(dx * dx + dy * dy)
@@ -168,10 +169,14 @@ class DualLiftModel:
 
     def jacobian_rate(self, q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
         """dP_o/dt (3 x 7) along the velocity ``qd``."""
-        self._geometry_raw(q)  # validates q
+        _, qt = self._geometry_raw(q)  # validates q
         p = self.params
-        args = [float(v) for v in q] + [float(v) for v in qd]
-        return np.array(jacobian_rate_terms(*args, p.l1, p.l2)).reshape(3, 7)
+        qda = np.asarray(qd, dtype=float)
+        if qda.shape != (7,):
+            raise ValueError(f"qd must have 7 entries, got {qda.shape}")
+        v1, v2, v3, v4, v5, v6, v7 = (float(v) for v in qda)
+        terms = jacobian_rate_terms(*qt, v1, v2, v3, v4, v5, v6, v7, p.l1, p.l2)
+        return np.array(terms, dtype=float).reshape(3, 7)
 
     # -- dynamics ---------------------------------------------------------------------------
     def mass_matrix(self, q: ArrayLike) -> NDArray[np.float64]:
@@ -221,12 +226,12 @@ class DualLiftModel:
         self, q: ArrayLike, qd: ArrayLike, d_q1: ArrayLike, d_q2: ArrayLike, d_c: float
     ) -> Vec:
         """Generalised drag F_a (7) of the paper's linear drag model (8)."""
-        qd = np.asarray(qd, dtype=float)
+        qdv = np.asarray(qd, dtype=float)
         P = self.jacobian(q)
-        f_c = -d_c * (P @ qd)
-        F_a = P.T @ f_c
-        F_a[:3] -= np.asarray(d_q1, dtype=float) * qd[:3]
-        F_a[3:6] -= np.asarray(d_q2, dtype=float) * qd[3:6]
+        f_c = -d_c * (P @ qdv)
+        F_a: Vec = P.T @ f_c
+        F_a[:3] -= np.asarray(d_q1, dtype=float) * qdv[:3]
+        F_a[3:6] -= np.asarray(d_q2, dtype=float) * qdv[3:6]
         return F_a
 
     def forward_dynamics(

@@ -47,9 +47,9 @@ class AdaptiveGains:
     kd: tuple[float, ...] = (5.5, 6.0, 10.5, 5.5, 6.0, 10.5)
     ks: float = 1.2
     #: diagonals of Gamma_x1 .. Gamma_z2 (each 2 x 2)
-    gamma: tuple[tuple[float, float], ...] = ((1.6, 1.6), (1.4, 1.4), (0.9, 0.9)) * 2
+    gamma: tuple[tuple[float, ...], ...] = ((1.6, 1.6), (1.4, 1.4), (0.9, 0.9)) * 2
     #: initial estimates omega_hat(0) = [d_axis, d_c] per axis
-    omega0: tuple[tuple[float, float], ...] = ((0.0, 0.0),) * 6
+    omega0: tuple[tuple[float, ...], ...] = ((0.0, 0.0),) * 6
 
     def __post_init__(self) -> None:
         for name in ("kp", "kd"):

@@ -68,9 +68,17 @@ class SystemState:
     swing_rate: float
 
     @classmethod
-    def from_arrays(cls, xi1, xi2, v1, v2, swing_angle: float, swing_rate: float) -> SystemState:
-        a = [np.asarray(x, dtype=float).reshape(3) for x in (xi1, xi2, v1, v2)]
-        return cls(*a, float(swing_angle), float(swing_rate))
+    def from_arrays(
+        cls,
+        xi1: ArrayLike,
+        xi2: ArrayLike,
+        v1: ArrayLike,
+        v2: ArrayLike,
+        swing_angle: float,
+        swing_rate: float,
+    ) -> SystemState:
+        p1, p2, w1, w2 = (np.asarray(x, dtype=float).reshape(3) for x in (xi1, xi2, v1, v2))
+        return cls(p1, p2, w1, w2, float(swing_angle), float(swing_rate))
 
     @property
     def q(self) -> Vec:
