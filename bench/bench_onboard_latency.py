@@ -57,7 +57,7 @@ from support.mavfakes import (  # noqa: E402
     wait_until,
 )
 
-from onboard import px4  # noqa: E402
+from twinlift.px4 import FlightMode  # noqa: E402
 
 GOAL_P99_MS = 0.5
 GOAL_CPU_PCT = 5.0
@@ -193,9 +193,10 @@ def measure_router(duration: float, rate: float, realtime: bool) -> tuple[Run, f
         with RouterProcess(
             ["--fc", f"udpin:{LOOPBACK}:0", "--gcs", f"udpout:{LOOPBACK}:{gcs_port}"]
         ) as router:
-            assert router.proc is not None
+            pid = router.pid
+            assert pid is not None
             if realtime:
-                os.sched_setscheduler(router.proc.pid, os.SCHED_FIFO, os.sched_param(20))
+                os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(20))
             fc_dest = (LOOPBACK, router.fc_port)
             # The router's udpin learns the FC's address from its first datagram; the GCS
             # answers to where the router's datagrams come from (its udpout socket).
@@ -203,9 +204,9 @@ def measure_router(duration: float, rate: float, realtime: bool) -> tuple[Run, f
             fc_sock.sendto(bytes(hb.pack(mavlink.MAVLink(None, 1, 1))), fc_dest)
             gcs_sock.settimeout(5)
             _, router_gcs_side = gcs_sock.recvfrom(65535)
-            cpu0, wall0 = _cpu_seconds(router.proc.pid), time.monotonic()
+            cpu0, wall0 = _cpu_seconds(pid), time.monotonic()
             run = run_traffic(fc_sock, fc_dest, gcs_sock, router_gcs_side, duration, rate)
-            cpu1, wall = _cpu_seconds(router.proc.pid), time.monotonic() - wall0
+            cpu1, wall = _cpu_seconds(pid), time.monotonic() - wall0
     finally:
         fc_sock.close()
         gcs_sock.close()
@@ -219,7 +220,7 @@ GOAL_TRIP_SLACK_S = 0.05
 
 def _one_trip(status: Path) -> tuple[float, float]:
     """One live-then-frozen flight: (router-measured, end-to-end) trip latency in s."""
-    offboard = px4.custom_mode(px4.MAIN_OFFBOARD)
+    offboard = FlightMode.OFFBOARD.custom_mode
 
     def tripped() -> dict | None:
         try:

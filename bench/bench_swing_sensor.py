@@ -18,7 +18,6 @@ import asyncio
 import math
 import os
 import statistics
-import subprocess
 import sys
 import threading
 import time
@@ -29,6 +28,7 @@ import aiomqtt
 from swing_sensor.broker import Broker
 from swing_sensor.payload import SAMPLE_TOPIC, STATUS_TOPIC, decode_sample, decode_status
 from swing_sensor.pty_imu import PtyImu
+from twinlift.procs import ChildProcess, console_command
 
 ANGLE_LSB = math.pi / 32768
 ID_SPAN = 20000  # tick ids encoded in the angle (raw pitch), unique for 200 s at 100 Hz
@@ -87,37 +87,23 @@ def percentile(sorted_values: list[float], q: float) -> float:
 
 
 async def measure(args: argparse.Namespace) -> int:
-    exe = Path(sys.executable).with_name("swing-sensor")
     with Broker(args.broker) as broker, PtyImu() as imu:
         nice = ["nice", "-n", str(args.nice)] if args.nice else []
         if args.fifo:
             nice = ["chrt", "--fifo", str(args.fifo), *nice]
-        proc = subprocess.Popen(
-            [
-                *nice,
-                str(exe),
-                "run",
-                "--port",
-                imu.device,
-                "--broker",
-                broker.url,
-                "--log-level",
-                "WARNING",
-            ],
-            stdin=subprocess.DEVNULL,
-        )
-        try:
-            return await _measure(args, broker, imu, proc)
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        argv = [*nice, *console_command("swing-sensor"), "run", "--port", imu.device]
+        argv += ["--broker", broker.url, "--log-level", "WARNING"]
+        with ChildProcess("swing-sensor", argv) as service:
+            # nice and chrt exec the service: the child's pid is the service's.
+            code = await _measure(args, broker, imu, service)
+            if code:
+                print(service.tail(), file=sys.stderr)
+            return code
 
 
-async def _measure(args, broker: Broker, imu: PtyImu, proc: subprocess.Popen) -> int:
+async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int:
+    pid = proc.pid
+    assert pid is not None
     count = int(args.duration * args.rate)
     received: dict[int, float] = {}
     legs: dict[int, tuple[float, float]] = {}  # sample's read time, receive time (epoch)
@@ -137,7 +123,7 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: subprocess.Popen) ->
                 print("service did not come up", file=sys.stderr)
                 return 1
         writer = Writer(imu, args.rate, count)
-        cpu0, wall0 = cpu_seconds(proc.pid), time.monotonic()
+        cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         writer.start()
         end_wait = None
         while True:
@@ -162,7 +148,7 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: subprocess.Popen) ->
             if not writer.is_alive():
                 if end_wait is None:
                     end_wait = time.monotonic()
-                    cpu1, wall1 = cpu_seconds(proc.pid), time.monotonic()
+                    cpu1, wall1 = cpu_seconds(pid), time.monotonic()
                 # Stragglers: wait up to 1 s after the last write.
                 if len(received) >= count or time.monotonic() - end_wait > 1.0:
                     break

@@ -14,18 +14,20 @@ import logging
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from onboard.config import (
     STATUS_INTERVAL_BOUNDS,
     WATCHDOG_BOUNDS,
     RouterConfig,
-    check_number,
+    check_option,
     load_config,
-    parse_failsafe,
     parse_mqtt_url,
 )
 from onboard.endpoints import parse_endpoint
 from onboard.errors import ConfigError, OnboardError
+from onboard.watchdog import Failsafe
+from twinlift.tables import Table
 
 log = logging.getLogger("onboard")
 
@@ -98,7 +100,8 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
         Naming the option or dotted config key at fault.
     """
     cfg = load_config(args.config) if args.config else RouterConfig()
-    changes: dict[str, object] = {}
+    # Field name -> new value; the values are checked here, replace() only assembles.
+    changes: dict[str, Any] = {}
     if args.fc:
         changes["fc"] = parse_endpoint(args.fc, side="fc", key="--fc")
     if args.gcs:
@@ -106,26 +109,25 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
     if args.name:
         changes["name"] = args.name
     if args.sysid is not None:
-        if not 1 <= args.sysid <= 255:
-            raise ConfigError("--sysid", f"expected 1..255, got {args.sysid}")
-        changes["sysid"] = args.sysid
+        sysid = Table({"--sysid": args.sysid}, error=ConfigError)
+        changes["sysid"] = sysid.integer("--sysid", lo=1, hi=255)
     if args.status_mqtt:
         parse_mqtt_url(args.status_mqtt, key="--status-mqtt")
         changes["status_mqtt"] = args.status_mqtt
     # Numeric options go through the same bounds as the config keys.
     if args.status_interval is not None:
-        changes["status_interval_s"] = check_number(
-            args.status_interval, *STATUS_INTERVAL_BOUNDS, "--status-interval"
+        changes["status_interval_s"] = check_option(
+            "--status-interval", args.status_interval, STATUS_INTERVAL_BOUNDS
         )
-    wd: dict[str, object] = {}
+    wd: dict[str, Any] = {}
     for option, key, value in (
         ("--watchdog-timeout", "setpoint_timeout_s", args.watchdog_timeout),
         ("--heartbeat-timeout", "heartbeat_timeout_s", args.heartbeat_timeout),
     ):
         if value is not None:
-            wd[key] = check_number(value, *WATCHDOG_BOUNDS[key], option)
+            wd[key] = check_option(option, value, WATCHDOG_BOUNDS[key])
     if args.failsafe:
-        wd["failsafe"] = parse_failsafe(args.failsafe, "--failsafe")
+        wd["failsafe"] = Failsafe(args.failsafe)  # argparse allowed only hold and land
     if args.no_watchdog:
         wd["enabled"] = False
     if wd:

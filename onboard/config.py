@@ -19,20 +19,36 @@ Example (all keys optional; command-line options override them)::
     failsafe = "hold"         # or "land"
     retry_interval_s = 0.2
     fresh_setpoints = 3
+
+Every value is read through :class:`twinlift.tables.Table`, so a wrong one is
+reported like everywhere else in TwinLift, by its dotted key
+(``onboard.toml: router.watchdog.setpoint_timeout_s: 0.01 is outside the allowed
+range [0.05, 10] s``). The command-line options go through the same bounds and
+name the option instead.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import os
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
-
-import tomllib
+from typing import Any, Literal
 
 from onboard.endpoints import EndpointSpec, parse_endpoint
-from onboard.errors import ConfigError
+from onboard.errors import ConfigError, EndpointError
 from onboard.watchdog import Failsafe, WatchdogConfig
+from twinlift.tables import REQUIRED, Table, read_toml, suggest
+
+__all__ = [
+    "DEFAULT_COMPID",
+    "STATUS_INTERVAL_BOUNDS",
+    "WATCHDOG_BOUNDS",
+    "RouterConfig",
+    "check_option",
+    "load_config",
+    "parse_failsafe",
+    "parse_mqtt_url",
+    "watchdog_from_table",
+]
 
 DEFAULT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -40,11 +56,13 @@ DEFAULT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # A heartbeat timeout under 1.5 s trips on one late 1 Hz heartbeat; a setpoint
 # timeout under 50 ms is below the jitter of a WiFi link.
 STATUS_INTERVAL_BOUNDS = (0.1, 3600.0)
+SERIAL_REOPEN_BOUNDS = (0.01, 60.0)
 WATCHDOG_BOUNDS: dict[str, tuple[float, float]] = {
     "setpoint_timeout_s": (0.05, 10.0),
     "heartbeat_timeout_s": (1.5, 60.0),
     "retry_interval_s": (0.02, 10.0),
 }
+_SECONDS = " s"
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,132 +80,156 @@ class RouterConfig:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], prefix: str = "router") -> RouterConfig:
+    def from_dict(cls, d: Any, prefix: str = "router", source: str | None = None) -> RouterConfig:
         """Validate a ``[router]`` table.
+
+        Parameters
+        ----------
+        d
+            The parsed table.
+        prefix
+            Its dotted key, for messages.
+        source
+            Where it came from (a file path), for messages.
 
         Raises
         ------
         ConfigError
             Naming the dotted key (``router.watchdog.failsafe``) and the problem.
         """
-        if not isinstance(d, dict):
-            raise ConfigError(prefix, f"expected a table, got {type(d).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in d:
-            if key not in known:
-                raise ConfigError(
-                    f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(known))})"
-                )
-        kwargs: dict[str, Any] = {}
-        if "fc" in d:
-            kwargs["fc"] = parse_endpoint(_str(d, "fc", prefix), side="fc", key=f"{prefix}.fc")
-        if "gcs" in d:
-            gcs = d["gcs"]
-            if isinstance(gcs, str):
-                gcs = [gcs]
-            if not isinstance(gcs, list) or not all(isinstance(g, str) for g in gcs):
-                raise ConfigError(f"{prefix}.gcs", "expected an endpoint string or a list of them")
-            kwargs["gcs"] = tuple(
-                parse_endpoint(g, side="gcs", key=f"{prefix}.gcs[{i}]") for i, g in enumerate(gcs)
-            )
-        if "name" in d:
-            kwargs["name"] = _str(d, "name", prefix)
-        if "sysid" in d:
-            kwargs["sysid"] = _int(d, "sysid", prefix, 0, 255)
-        if "compid" in d:
-            kwargs["compid"] = _int(d, "compid", prefix, 1, 255)
-        if "status_interval_s" in d:
-            kwargs["status_interval_s"] = _float(
-                d, "status_interval_s", prefix, *STATUS_INTERVAL_BOUNDS
-            )
-        if "status_mqtt" in d:
-            url = _str(d, "status_mqtt", prefix)
-            parse_mqtt_url(url, key=f"{prefix}.status_mqtt")
-            kwargs["status_mqtt"] = url or None
-        if "serial_reopen_s" in d:
-            kwargs["serial_reopen_s"] = _float(d, "serial_reopen_s", prefix, 0.01, 60)
-        if "watchdog" in d:
-            kwargs["watchdog"] = watchdog_from_dict(d["watchdog"], f"{prefix}.watchdog")
-        return cls(**kwargs)
+        return cls.from_table(Table(d, prefix, source, error=ConfigError))
+
+    @classmethod
+    def from_table(cls, t: Table) -> RouterConfig:
+        """Validate a ``[router]`` table already wrapped in a :class:`Table`."""
+        default = cls()
+        fc_text = t.string("fc", None)
+        fc = None if fc_text is None else _endpoint(t, "fc", fc_text, side="fc")
+        gcs = tuple(
+            _endpoint(t, f"gcs[{i}]", text, side="gcs")
+            for i, text in enumerate(t.strings("gcs", []))
+        )
+        lo, hi = STATUS_INTERVAL_BOUNDS
+        status_interval_s = t.number(
+            "status_interval_s", default.status_interval_s, lo=lo, hi=hi, hint=_SECONDS
+        )
+        lo, hi = SERIAL_REOPEN_BOUNDS
+        serial_reopen_s = t.number(
+            "serial_reopen_s", default.serial_reopen_s, lo=lo, hi=hi, hint=_SECONDS
+        )
+        config = cls(
+            fc=fc,
+            gcs=gcs,
+            name=t.string("name", default.name),
+            sysid=t.integer("sysid", default.sysid, lo=0, hi=255),
+            compid=t.integer("compid", default.compid, lo=1, hi=255),
+            status_interval_s=status_interval_s,
+            status_mqtt=t.convert("status_mqtt", default.status_mqtt, _mqtt_url),
+            serial_reopen_s=serial_reopen_s,
+            watchdog=watchdog_from_table(t.table("watchdog")),
+        )
+        t.done()
+        return config
 
 
-def watchdog_from_dict(d: Any, prefix: str = "router.watchdog") -> WatchdogConfig:
-    """Validate a ``[router.watchdog]`` table."""
-    if not isinstance(d, dict):
-        raise ConfigError(prefix, f"expected a table, got {type(d).__name__}")
-    known = {f.name for f in dataclasses.fields(WatchdogConfig)}
-    for key in d:
-        if key not in known:
-            raise ConfigError(f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-    kwargs: dict[str, Any] = {}
-    if "enabled" in d:
-        if not isinstance(d["enabled"], bool):
-            raise ConfigError(f"{prefix}.enabled", "expected true or false")
-        kwargs["enabled"] = d["enabled"]
-    for key, (lo, hi) in WATCHDOG_BOUNDS.items():
-        if key in d:
-            kwargs[key] = _float(d, key, prefix, lo, hi)
-    if "failsafe" in d:
-        kwargs["failsafe"] = parse_failsafe(_str(d, "failsafe", prefix), f"{prefix}.failsafe")
-    if "fresh_setpoints" in d:
-        kwargs["fresh_setpoints"] = _int(d, "fresh_setpoints", prefix, 1, 1000)
-    return WatchdogConfig(**kwargs)
-
-
-def parse_failsafe(value: str, key: str = "router.watchdog.failsafe") -> Failsafe:
-    """``"hold"`` or ``"land"``."""
+def _endpoint(t: Table, name: str, text: str, *, side: Literal["fc", "gcs"]) -> EndpointSpec:
+    # parse_endpoint names the key; the table knows the file it came from.
     try:
-        return Failsafe(value.lower())
-    except ValueError:
-        raise ConfigError(key, f"expected 'hold' or 'land', got {value!r}") from None
+        return parse_endpoint(text, side=side, key=t.dotted(name))
+    except EndpointError as exc:
+        raise EndpointError(exc.key, exc.message, t.source) from None
 
 
-def parse_mqtt_url(url: str, key: str = "--status-mqtt") -> tuple[str, int] | None:
-    """``mqtt://HOST:PORT`` -> (host, port); empty string -> ``None``."""
-    if not url:
+def _mqtt_url(value: object) -> str | None:
+    if value is None:
         return None
-    if not url.startswith("mqtt://"):
-        raise ConfigError(key, f"expected mqtt://HOST:PORT, got {url!r}")
-    host, sep, port = url[len("mqtt://") :].rstrip("/").rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ConfigError(key, f"expected mqtt://HOST:PORT, got {url!r}")
+    if not isinstance(value, str):
+        raise ValueError(f"must be a string, got {value!r}")
+    if value:
+        _split_mqtt_url(value)
+    return value or None  # "" switches the MQTT status off
+
+
+def watchdog_from_table(t: Table) -> WatchdogConfig:
+    """Validate a ``[router.watchdog]`` table."""
+    default = WatchdogConfig()
+    timeouts = {
+        key: t.number(key, getattr(default, key), lo=lo, hi=hi, hint=_SECONDS)
+        for key, (lo, hi) in WATCHDOG_BOUNDS.items()
+    }
+    config = WatchdogConfig(
+        enabled=t.boolean("enabled", default.enabled),
+        setpoint_timeout_s=timeouts["setpoint_timeout_s"],
+        heartbeat_timeout_s=timeouts["heartbeat_timeout_s"],
+        retry_interval_s=timeouts["retry_interval_s"],
+        failsafe=t.convert("failsafe", default.failsafe.value, parse_failsafe),
+        fresh_setpoints=t.integer("fresh_setpoints", default.fresh_setpoints, lo=1, hi=1000),
+    )
+    t.done()
+    return config
+
+
+def parse_failsafe(value: object) -> Failsafe:
+    """``"hold"`` or ``"land"`` (any case).
+
+    Raises
+    ------
+    ValueError
+        Worded like :meth:`twinlift.tables.Table.choice`; a :class:`Table` turns it
+        into the key's :class:`ConfigError`.
+    """
+    names = [f.value for f in Failsafe]
+    if isinstance(value, str) and value.lower() in names:
+        return Failsafe(value.lower())
+    near = suggest(value, names) if isinstance(value, str) else ""
+    hint = near if "did you mean" in near else ""
+    raise ValueError(f"must be one of {', '.join(names)}, got {value!r}{hint}")
+
+
+def check_option(option: str, value: object, bounds: tuple[float, float]) -> float:
+    """A command-line number (seconds) checked like a config key; the error names ``option``."""
+    lo, hi = bounds
+    return Table({option: value}, error=ConfigError).number(option, lo=lo, hi=hi, hint=_SECONDS)
+
+
+def _split_mqtt_url(url: str) -> tuple[str, int]:
+    host, sep, port = url.removeprefix("mqtt://").rstrip("/").rpartition(":")
+    if (
+        not url.startswith("mqtt://")
+        or not sep
+        or not host
+        or not port.isdigit()
+        or not 0 < int(port) < 65536
+    ):
+        raise ValueError(f"expected mqtt://HOST:PORT, got {url!r}")
     return host, int(port)
 
 
-def load_config(path: str | Path) -> RouterConfig:
-    """Read the ``[router]`` table of a TOML file."""
-    p = Path(path)
+def parse_mqtt_url(url: str, key: str = "--status-mqtt") -> tuple[str, int] | None:
+    """``mqtt://HOST:PORT`` -> (host, port); empty string -> ``None``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``key`` (the option or dotted key the URL came from).
+    """
+    if not url:
+        return None
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(p), f"invalid TOML: {exc}") from None
-    if "router" not in data:
-        raise ConfigError(f"{p}: router", "missing [router] table")
-    return RouterConfig.from_dict(data["router"])
+        return _split_mqtt_url(url)
+    except ValueError as exc:
+        raise ConfigError(key, str(exc)) from None
 
 
-def _str(d: dict[str, Any], key: str, prefix: str) -> str:
-    value = d[key]
-    if not isinstance(value, str):
-        raise ConfigError(f"{prefix}.{key}", f"expected a string, got {value!r}")
-    return value
+def load_config(path: str | os.PathLike[str]) -> RouterConfig:
+    """Read the ``[router]`` table of a TOML file (other tables are left alone).
 
-
-def _int(d: dict[str, Any], key: str, prefix: str, lo: int, hi: int) -> int:
-    value = d[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{prefix}.{key}", f"expected an integer in [{lo}, {hi}], got {value!r}")
-    return value
-
-
-def _float(d: dict[str, Any], key: str, prefix: str, lo: float, hi: float) -> float:
-    return check_number(d[key], lo, hi, f"{prefix}.{key}")
-
-
-def check_number(value: Any, lo: float, hi: float, name: str) -> float:
-    """``value`` as a float in [``lo``, ``hi``], else a :class:`ConfigError` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not lo <= value <= hi:
-        raise ConfigError(name, f"expected a number in [{lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or parsed, has no ``[router]`` table, or a key is wrong;
+        the message names the file and the dotted key.
+    """
+    data = read_toml(path, error=ConfigError, key="--config")
+    top = Table(data, "", os.fspath(path), error=ConfigError)
+    return RouterConfig.from_table(top.table("router", REQUIRED))

@@ -28,9 +28,12 @@ import os
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, Protocol, cast
 
 from onboard.errors import EndpointError
+
+if TYPE_CHECKING:
+    import serial
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +110,11 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
             key, f"HOST must be an IPv4 address, got {host!r} in {text!r}"
         ) from None
     port = int(port_text)
-    kind: Kind = ("udpin" if side == "fc" else "udpout") if scheme == "udp" else scheme  # type: ignore[assignment]
+    kind: Kind
+    if scheme == "udp":
+        kind = "udpin" if side == "fc" else "udpout"
+    else:
+        kind = "udpin" if scheme == "udpin" else "udpout"
     if not 0 <= port <= 65535 or (kind == "udpout" and port == 0):
         raise EndpointError(key, f"port out of range in {text!r}")
     return EndpointSpec(kind, host=host, port=port)
@@ -138,8 +145,12 @@ class Link:
         #: the ``False`` returns).
         self.send_errors = 0
 
-    def _deliver(self, data: bytes) -> None:
-        # A bug triggered by one datagram must not stop the router.
+    def deliver(self, data: bytes) -> None:
+        """Hand received bytes to ``on_data`` (the adapters call it for every read).
+
+        A bug triggered by one datagram must not stop the router: an exception
+        is logged and counted in :attr:`internal_errors`.
+        """
         try:
             self._on_data(self, data)
         except Exception:
@@ -168,9 +179,28 @@ class Link:
         raise NotImplementedError
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
+class _DatagramSender(Protocol):
+    """What :class:`UdpLink` uses of asyncio's datagram transport.
+
+    The selector event loop's transport has ``get_write_buffer_size`` although
+    ``asyncio.DatagramTransport`` does not declare it.
+    """
+
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> None: ...
+
+    def get_write_buffer_size(self) -> int: ...
+
+    def close(self) -> None: ...
+
+
+class UdpProtocol(asyncio.DatagramProtocol):
+    """The asyncio protocol of a :class:`UdpLink`: hands it the transport and the datagrams."""
+
     def __init__(self, link: UdpLink) -> None:
         self.link = link
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.link.attach(cast(_DatagramSender, transport))
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.link._received(data, addr)
@@ -194,7 +224,7 @@ class UdpLink(Link):
 
     def __init__(self, spec: EndpointSpec, on_data: DataCallback, on_state: StateCallback) -> None:
         super().__init__(spec, on_data, on_state)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._transport: _DatagramSender | None = None
         self._peer: tuple[str, int] | None = (
             (spec.host, spec.port) if spec.kind == "udpout" else None
         )
@@ -228,13 +258,16 @@ class UdpLink(Link):
             sock.close()
             raise EndpointError(str(self.spec), f"cannot bind: {exc.strerror or exc}") from None
         self._local = sock.getsockname()
-        transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), sock=sock)
-        self._transport = transport  # type: ignore[assignment]
+        await loop.create_datagram_endpoint(lambda: UdpProtocol(self), sock=sock)
+
+    def attach(self, transport: _DatagramSender) -> None:
+        """Send through ``transport`` from now on (asyncio calls it via :class:`UdpProtocol`)."""
+        self._transport = transport
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.spec.kind == "udpin":
             self._peer = addr
-        self._deliver(data)
+        self.deliver(data)
 
     def send(self, data: bytes) -> bool:
         transport = self._transport
@@ -271,7 +304,7 @@ class SerialLink(Link):
     ) -> None:
         super().__init__(spec, on_data, on_state)
         self.reopen_s = reopen_s
-        self._serial = None
+        self._serial: serial.Serial | None = None
         self._fd: int | None = None
         self._task: asyncio.Task[None] | None = None
         self._closed = False
@@ -332,7 +365,7 @@ class SerialLink(Link):
             self._lost(str(exc))
             return
         if data:
-            self._deliver(data)
+            self.deliver(data)
 
     def _lost(self, detail: str) -> None:
         self._drop_port()

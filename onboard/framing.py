@@ -196,12 +196,12 @@ class MavFramer:
             if end > size:
                 break
             frame_or_reason = self._validate(buf[i:end] if i or end != size else buf)
-            if type(frame_or_reason) is Frame:
+            if isinstance(frame_or_reason, Frame):
                 frames.append(frame_or_reason)
                 self._in_run = False
                 i = end
                 continue
-            reason: str = frame_or_reason  # type: ignore[assignment]
+            reason = frame_or_reason
             # A frame-sized corrupt piece followed by a start byte (or the end
             # of the data) is one bad frame; otherwise resynchronise byte-wise.
             if end == size or buf[end] in (STX_V2, STX_V1):

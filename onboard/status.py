@@ -50,7 +50,7 @@ class MqttStatus:
         self.port = port
         self.interval_s = interval_s
         self._events: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=100)
-        router.add_listener(self._on_event)
+        router.reporter.add_listener(self._on_event)
 
     def _on_event(self, event: dict[str, Any]) -> None:
         with contextlib.suppress(asyncio.QueueFull):

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from onboard import px4
+from twinlift.px4 import FlightMode, describe_custom_mode, is_offboard
 
 
 class WatchdogState(Enum):
@@ -53,10 +53,9 @@ class Failsafe(Enum):
     LAND = "land"
 
     @property
-    def px4_mode(self) -> tuple[int, int]:
-        """PX4 (main, sub) mode commanded with DO_SET_MODE."""
-        sub = px4.SUB_AUTO_LOITER if self is Failsafe.HOLD else px4.SUB_AUTO_LAND
-        return px4.MAIN_AUTO, sub
+    def mode(self) -> FlightMode:
+        """The PX4 mode commanded with DO_SET_MODE: AUTO.LOITER (HOLD) or AUTO.LAND."""
+        return FlightMode.HOLD if self is Failsafe.HOLD else FlightMode.LAND
 
 
 class ModeRequestDecision(Enum):
@@ -92,11 +91,20 @@ class _SourceStream:
 
 @dataclass(frozen=True, slots=True)
 class CommandFailsafe:
-    """Send DO_SET_MODE (``main``, ``sub``) to the flight controller."""
+    """Send DO_SET_MODE ``mode`` to the flight controller (try number ``attempt``)."""
 
-    main: int
-    sub: int
+    mode: FlightMode
     attempt: int
+
+    @property
+    def main(self) -> int:
+        """PX4 main mode (DO_SET_MODE param2)."""
+        return self.mode.main
+
+    @property
+    def sub(self) -> int:
+        """PX4 sub-mode (DO_SET_MODE param3)."""
+        return self.mode.sub
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,13 +122,15 @@ SEVERITY_WARNING = 4
 SEVERITY_INFO = 6
 
 
-def _freeze(value: Any) -> Hashable:
+def _freeze(value: object) -> Hashable:
     # NaN != NaN would make a NaN setpoint look "changed" forever.
     if isinstance(value, float):
         return "nan" if math.isnan(value) else value
     if isinstance(value, list | tuple):
         return tuple(_freeze(v) for v in value)
-    return value
+    if isinstance(value, Hashable):
+        return value
+    return repr(value)  # a dict or similar: compared by its text
 
 
 def setpoint_key(fields: Iterable[tuple[str, Any]]) -> Hashable:
@@ -179,7 +189,7 @@ class SetpointWatchdog:
     @property
     def fc_offboard(self) -> bool:
         """Whether the last flight-controller heartbeat said OFFBOARD."""
-        return self.fc_custom_mode is not None and px4.is_offboard(self.fc_custom_mode)
+        return self.fc_custom_mode is not None and is_offboard(self.fc_custom_mode)
 
     def on_fc_heartbeat(self, now: float, custom_mode: int) -> None:
         """The flight controller's HEARTBEAT (its PX4 ``custom_mode``)."""
@@ -187,7 +197,7 @@ class SetpointWatchdog:
         self.fc_custom_mode = custom_mode
         if not self.config.enabled:
             return
-        offboard = px4.is_offboard(custom_mode)
+        offboard = is_offboard(custom_mode)
         if self.state is WatchdogState.IDLE and offboard:
             self.state = WatchdogState.WATCHING
             if self._grace_pending:
@@ -203,7 +213,7 @@ class SetpointWatchdog:
             self._next_retry_t = math.inf
             self._report(
                 SEVERITY_WARNING,
-                f"failsafe confirmed: {px4.mode_name(custom_mode)}; setpoints locked",
+                f"failsafe confirmed: {describe_custom_mode(custom_mode)}; setpoints locked",
             )
         elif self.state is WatchdogState.LOCKED and offboard and was != custom_mode:
             # OFFBOARD entered behind our back (RC switch, unseen request).
@@ -334,6 +344,7 @@ class SetpointWatchdog:
         """
         timeout = self.config.setpoint_timeout_s
         self._problem_ref_t = -math.inf
+        sysid: int | None
         if requester is not None:
             stream = self._newest_stream(requester)
             if stream is None or now - self._last_setpoint_t > timeout:
@@ -385,8 +396,7 @@ class SetpointWatchdog:
 
     def _command(self, now: float) -> None:
         self._attempt += 1
-        main, sub = self.config.failsafe.px4_mode
-        self._actions.append(CommandFailsafe(main, sub, self._attempt))
+        self._actions.append(CommandFailsafe(self.config.failsafe.mode, self._attempt))
         self._next_retry_t = now + self.config.retry_interval_s
         if self._attempt % 10 == 0:
             self._report(SEVERITY_CRITICAL, f"failsafe not confirmed after {self._attempt} tries")

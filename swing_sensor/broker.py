@@ -7,6 +7,10 @@ with a password file and an ACL. Where mosquitto is not installed, or with
 anonymous only) as a child process instead: ``python -m swing_sensor.broker
 --port N``. Either way it waits until the broker answers an MQTT CONNECT.
 
+The broker runs as a :class:`twinlift.procs.ChildProcess` (its own process
+group, output kept, SIGTERM then SIGKILL on stop, SIGTERM if this process dies),
+like every daemon TwinLift starts.
+
 Example
 -------
 >>> with Broker() as broker:                      # doctest: +SKIP
@@ -26,17 +30,16 @@ import os
 import secrets
 import shutil
 import socket
-import subprocess
 import sys
 import tempfile
 import time
-import weakref
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Literal, Self
+from typing import Literal
 
 from swing_sensor.errors import BrokerError
+from twinlift.procs import ChildProcess, ChildProcessError, free_tcp_port
 
 __all__ = [
     "Broker",
@@ -73,11 +76,9 @@ def find_mosquitto() -> str | None:
     return next((p for p in _MOSQUITTO_PLACES if os.access(p, os.X_OK)), None)
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free a moment ago (bind to port 0)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+#: A TCP port that was free a moment ago: :func:`twinlift.procs.free_tcp_port`, kept under
+#: its old name for callers outside the swing sensor (tests/test_gs_swing_link.py).
+free_port = free_tcp_port
 
 
 def mosquitto_password_hash(password: str, iterations: int = 101) -> str:
@@ -168,9 +169,8 @@ class Broker:
         self._requested_port = port
         self.port = port
         self._start_timeout = start_timeout
-        self._proc: subprocess.Popen[bytes] | None = None
+        self._child: ChildProcess | None = None  # the running one, or the last one
         self._dir: tempfile.TemporaryDirectory[str] | None = None
-        self._log_file: Path | None = None
 
     @property
     def url(self) -> str:
@@ -180,14 +180,14 @@ class Broker:
     @property
     def running(self) -> bool:
         """Whether the broker process is alive."""
-        return self._proc is not None and self._proc.poll() is None
+        return self._child is not None and self._child.running
 
     @property
     def pid(self) -> int | None:
         """The broker's process id while it runs."""
-        return self._proc.pid if self.running and self._proc else None
+        return self._child.pid if self._child is not None and self._child.running else None
 
-    def start(self) -> Self:
+    def start(self) -> Broker:
         """Start the broker and wait until it accepts MQTT connections.
 
         Raises
@@ -206,11 +206,11 @@ class Broker:
         attempts = 3 if auto_port else 1
         for attempt in range(attempts):
             if auto_port:
-                self.port = free_port(self.host)
+                self.port = free_tcp_port(self.host)
             try:
-                self._spawn()
-                self._wait_ready()
-                log.info("%s broker on %s (pid %d)", self.kind, self.url, self._proc.pid)  # type: ignore[union-attr]
+                child = self._spawn()
+                self._wait_ready(child)
+                log.info("%s broker on %s (pid %s)", self.kind, self.url, child.pid)
                 return self
             except BrokerError:
                 self._terminate()
@@ -236,12 +236,10 @@ class Broker:
             self._dir = None
 
     def log_text(self) -> str:
-        """What the broker has logged so far."""
-        if self._log_file is None or not self._log_file.exists():
-            return ""
-        return self._log_file.read_text(errors="replace")
+        """What the broker (the running one, else the last one) has printed so far."""
+        return "" if self._child is None else "\n".join(self._child.output())
 
-    def __enter__(self) -> Self:
+    def __enter__(self) -> Broker:
         try:
             return self.start()
         except BaseException:
@@ -256,7 +254,7 @@ class Broker:
     ) -> None:
         self.close()
 
-    async def __aenter__(self) -> Self:
+    async def __aenter__(self) -> Broker:
         try:
             return await asyncio.to_thread(self.start)
         except BaseException:
@@ -273,26 +271,20 @@ class Broker:
 
     # -- internals -------------------------------------------------------------------
 
-    def _spawn(self) -> None:
+    def _spawn(self) -> ChildProcess:
         assert self._dir is not None
         workdir = Path(self._dir.name)
-        self._log_file = workdir / "broker.log"
         if self._mosquitto:
             conf = self._write_mosquitto_config(workdir)
             argv = [self._mosquitto, "-c", str(conf)]
         else:
             argv = [sys.executable, "-m", "swing_sensor.broker", "--port", str(self.port)]
-        with open(self._log_file, "ab") as log_out:
-            self._proc = subprocess.Popen(
-                argv,
-                stdin=subprocess.DEVNULL,
-                stdout=log_out,
-                stderr=subprocess.STDOUT,
-                cwd=workdir,
-                start_new_session=True,  # a Ctrl-C in a terminal goes to us, not the broker
-            )
-        # Its own session means it would outlive a parent that forgets to stop it.
-        weakref.finalize(self._proc, _reap, self._proc)
+        # Its own process group: a Ctrl-C in a terminal goes to us, not the broker.
+        self._child = ChildProcess(f"{self.kind} broker", argv, cwd=workdir)
+        try:
+            return self._child.start()
+        except ChildProcessError as exc:
+            raise BrokerError(str(exc)) from None
 
     def _write_mosquitto_config(self, workdir: Path) -> Path:
         lines = [
@@ -327,14 +319,14 @@ class Broker:
         conf.write_text("\n".join(lines) + "\n")
         return conf
 
-    def _wait_ready(self) -> None:
-        assert self._proc is not None
+    def _wait_ready(self, child: ChildProcess) -> None:
         deadline = time.monotonic() + self._start_timeout
         delay = 0.01
         while time.monotonic() < deadline:
-            if self._proc.poll() is not None:
+            if child.returncode is not None:
+                child.wait(1.0)  # let the reader take in its last words
                 raise BrokerError(
-                    f"{self.kind} exited with code {self._proc.returncode} on port {self.port}:\n"
+                    f"{self.kind} exited with code {child.returncode} on port {self.port}:\n"
                     + self.log_text()[-2000:]
                 )
             if probe(self.host, self.port):
@@ -347,22 +339,8 @@ class Broker:
         )
 
     def _terminate(self) -> None:
-        proc, self._proc = self._proc, None
-        if proc is None or proc.poll() is not None:
-            return
-        proc.terminate()
-        try:
-            proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5.0)
-
-
-def _reap(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.kill()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=5.0)
+        if self._child is not None:
+            self._child.stop(5.0)
 
 
 # -- the embedded broker process ------------------------------------------------------

@@ -194,7 +194,7 @@ def _monitor(args: argparse.Namespace) -> int:
                     getter.cancel()
                     break
                 message = getter.result()
-                payload = bytes(message.payload)  # type: ignore[arg-type]
+                payload = bytes(message.payload)
                 try:
                     if message.topic.matches(status_topic):
                         print(f"status {decode_status(payload)}", flush=True)

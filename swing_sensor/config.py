@@ -1,7 +1,8 @@
 """Configuration of the swing sensor service (TOML).
 
-Read with :mod:`tomllib`; the only thing the service writes back is the
-``[calibration]`` table, rewritten in place so that the rest of the file
+Read with :mod:`twinlift.tables` (one wording of errors across TwinLift: the
+file, the dotted key, the problem); the only thing the service writes back is
+the ``[calibration]`` table, rewritten in place so that the rest of the file
 (comments included) survives. The same structure is accepted as the
 ``[swing_sensor]`` section of a mission (:meth:`SensorConfig.from_dict`).
 See ``swing_sensor/deploy/swing-sensor.toml`` for an annotated example.
@@ -15,17 +16,16 @@ import os
 import re
 import stat
 import tempfile
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
-import tomllib
-
 from swing_sensor.calibration import Calibration, StillnessLimits
 from swing_sensor.errors import ConfigError
 from swing_sensor.imu import DECODERS
-from swing_sensor.payload import DEFAULT_PREFIX, PayloadError, topics
+from swing_sensor.payload import DEFAULT_PREFIX, topics
+from twinlift.tables import Table, parse_toml, read_toml
 
 __all__ = [
     "BrokerAddress",
@@ -52,27 +52,35 @@ class BrokerAddress:
         return f"mqtt://{self.host}:{self.port}"
 
 
-def parse_broker_url(url: str, key: str = "broker") -> BrokerAddress:
+def parse_broker_url(url: str, key: str = "broker", source: str | None = None) -> BrokerAddress:
     """Parse an ``mqtt://`` URL.
 
     Raises
     ------
     ConfigError
-        If the scheme is not ``mqtt``, the host is missing or the port is invalid.
+        If the scheme is not ``mqtt``, the host is missing or the port is invalid;
+        naming ``key`` (the config key or the option) and ``source``.
     """
+    try:
+        return _broker_address(url)
+    except ValueError as exc:
+        raise ConfigError(key, str(exc), source) from None
+
+
+def _broker_address(url: object) -> BrokerAddress:
     if not isinstance(url, str) or not url:
-        raise ConfigError(key, f"expected a URL like mqtt://127.0.0.1:1883, got {url!r}")
+        raise ValueError(f"expected a URL like mqtt://127.0.0.1:1883, got {url!r}")
     parts = urlsplit(url)
     if parts.scheme != "mqtt":
-        raise ConfigError(key, f"scheme must be 'mqtt' (TLS is not supported), got {url!r}")
+        raise ValueError(f"scheme must be 'mqtt' (TLS is not supported), got {url!r}")
     if not parts.hostname:
-        raise ConfigError(key, f"missing host in {url!r}")
+        raise ValueError(f"missing host in {url!r}")
     try:
         port = parts.port or 1883
     except ValueError:
-        raise ConfigError(key, f"invalid port in {url!r}") from None
+        raise ValueError(f"invalid port in {url!r}") from None
     if parts.path not in ("", "/") or parts.query or parts.fragment:
-        raise ConfigError(key, f"unexpected path or query in {url!r}")
+        raise ValueError(f"unexpected path or query in {url!r}")
     return BrokerAddress(
         host=parts.hostname,
         port=port,
@@ -134,7 +142,7 @@ class SensorConfig:
     path: Path | None = None
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str | None = None) -> SensorConfig:
+    def from_dict(cls, d: Any, source: str | None = None) -> SensorConfig:
         """Validate a parsed TOML table.
 
         Raises
@@ -142,43 +150,31 @@ class SensorConfig:
         ConfigError
             Naming the dotted key that is unknown, has the wrong type or value.
         """
-        if not isinstance(d, dict):
-            raise ConfigError("swing_sensor", "expected a table", source)
-        known = {f.name for f in fields(cls)} - {"path"}
-        for key in d:
-            if key not in known:
-                raise ConfigError(key, f"unknown key (known: {', '.join(sorted(known))})", source)
-        kw: dict[str, Any] = {}
-        for key in ("port", "broker", "topic_prefix", "client_id", "imu"):
-            if key in d:
-                kw[key] = _string(d, key, source)
-        for key in ("username", "password", "password_file"):
-            if key in d:
-                kw[key] = _string(d, key, source, allow_empty=True) or None
-        if "baud" in d:
-            kw["baud"] = _integer(d, "baud", source, minimum=50)
-        if "keepalive_s" in d:
-            kw["keepalive_s"] = _integer(d, "keepalive_s", source, minimum=1)
-        for key in ("rate_hz", "status_interval_s"):
-            if key in d:
-                kw[key] = _positive(d, key, source)
-        if "stillness" in d:
-            kw["stillness"] = _stillness(d["stillness"], source)
-        if "calibration" in d:
-            kw["calibration"] = _calibration(d["calibration"], source)
-        config = cls(**kw)
-        try:
-            parse_broker_url(config.broker)
-        except ConfigError as exc:
-            raise ConfigError(exc.key, exc.message, source) from None
-        try:
-            topics(config.topic_prefix)
-        except PayloadError as exc:
-            raise ConfigError("topic_prefix", str(exc), source) from None
-        if config.imu not in DECODERS:
-            raise ConfigError(
-                "imu", f"unknown IMU {config.imu!r}; known: {sorted(DECODERS)}", source
-            )
+        return cls.from_table(Table(d, "", source, error=ConfigError))
+
+    @classmethod
+    def from_table(cls, t: Table) -> SensorConfig:
+        """Validate a table already wrapped in a :class:`~twinlift.tables.Table`."""
+        default = cls()
+        broker = t.string("broker", default.broker, non_empty=True)
+        t.convert("broker", broker, _broker_address)
+        config = cls(
+            port=t.string("port", default.port, non_empty=True),
+            baud=t.integer("baud", default.baud, lo=50),
+            broker=broker,
+            topic_prefix=t.convert("topic_prefix", default.topic_prefix, _topic_prefix),
+            client_id=t.string("client_id", default.client_id, non_empty=True),
+            username=t.string("username", "") or None,
+            password=t.string("password", "") or None,
+            password_file=t.string("password_file", "") or None,
+            imu=t.choice("imu", default.imu, sorted(DECODERS)),
+            rate_hz=t.positive("rate_hz", default.rate_hz),
+            status_interval_s=t.positive("status_interval_s", default.status_interval_s),
+            keepalive_s=t.integer("keepalive_s", default.keepalive_s, lo=1),
+            stillness=_stillness(t.table("stillness")),
+            calibration=_calibration(t.table("calibration")) if t.has("calibration") else None,
+        )
+        t.done(allowed=["calibration"])
         return config
 
     def broker_address(self) -> BrokerAddress:
@@ -220,75 +216,37 @@ class SensorConfig:
         return topics(self.topic_prefix)
 
 
-def _string(d: dict[str, Any], key: str, source: str | None, allow_empty: bool = False) -> str:
-    value = d[key]
-    if not isinstance(value, str) or (not value and not allow_empty):
-        raise ConfigError(key, f"expected a non-empty string, got {value!r}", source)
+def _topic_prefix(value: object) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"must be a string, got {value!r}")
+    topics(value)  # PayloadError (a ValueError) names what is wrong with it
     return value
 
 
-def _integer(d: dict[str, Any], key: str, source: str | None, minimum: int) -> int:
-    value = d[key]
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ConfigError(key, f"expected an integer >= {minimum}, got {value!r}", source)
-    return value
-
-
-def _number(d: dict[str, Any], key: str, source: str | None) -> float:
-    value = d[key]
-    if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-        raise ConfigError(key, f"expected a finite number, got {value!r}", source)
-    return float(value)
-
-
-def _positive(d: dict[str, Any], key: str, source: str | None) -> float:
-    value = _number(d, key, source)
-    if value <= 0:
-        raise ConfigError(key, f"must be > 0, got {value!r}", source)
-    return value
-
-
-def _table(value: Any, key: str, cls: type, source: str | None) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(key, "expected a table", source)
-    known = {f.name for f in fields(cls)}
-    for sub in value:
-        if sub not in known:
-            raise ConfigError(
-                f"{key}.{sub}", f"unknown key (known: {', '.join(sorted(known))})", source
-            )
-    return {f"{key}.{k}": v for k, v in value.items()}
-
-
-def _stillness(value: Any, source: str | None) -> StillnessLimits:
-    flat = _table(value, "stillness", StillnessLimits, source)
-    kw = {k.split(".", 1)[1]: _positive(flat, k, source) for k in flat}
-    if kw.get("min_fraction", 0.5) > 1.0:
-        raise ConfigError("stillness.min_fraction", "must be <= 1", source)
-    return StillnessLimits(**kw)
-
-
-def _calibration(value: Any, source: str | None) -> Calibration:
-    flat = _table(value, "calibration", Calibration, source)
-    if "calibration.offset_rad" not in flat:
-        raise ConfigError("calibration.offset_rad", "missing", source)
-    offset = _number(flat, "calibration.offset_rad", source)
-    if abs(offset) > math.pi:
-        raise ConfigError("calibration.offset_rad", f"must be within +-pi, got {offset}", source)
-    date = flat.get("calibration.date", "")
-    if not isinstance(date, str):
-        raise ConfigError("calibration.date", f"expected a string, got {date!r}", source)
-    samples = (
-        _integer(flat, "calibration.samples", source, minimum=0)
-        if "calibration.samples" in flat
-        else 0
+def _stillness(t: Table) -> StillnessLimits:
+    default = StillnessLimits()
+    limits = StillnessLimits(
+        duration_s=t.positive("duration_s", default.duration_s),
+        max_angle_std_deg=t.positive("max_angle_std_deg", default.max_angle_std_deg),
+        max_angle_span_deg=t.positive("max_angle_span_deg", default.max_angle_span_deg),
+        max_rate_deg_s=t.positive("max_rate_deg_s", default.max_rate_deg_s),
+        min_fraction=t.positive(
+            "min_fraction", default.min_fraction, lo=0.0, hi=1.0, hint=" (of the expected samples)"
+        ),
     )
-    std = (
-        _number(flat, "calibration.angle_std_deg", source)
-        if "calibration.angle_std_deg" in flat
-        else 0.0
+    t.done()
+    return limits
+
+
+def _calibration(t: Table) -> Calibration:
+    calibration = Calibration(
+        offset_rad=t.number("offset_rad", lo=-math.pi, hi=math.pi, hint=" rad"),
+        date=t.string("date", ""),
+        samples=t.integer("samples", 0, lo=0),
+        angle_std_deg=t.number("angle_std_deg", 0.0),
     )
-    return Calibration(offset_rad=offset, date=date, samples=samples, angle_std_deg=std)
+    t.done()
+    return calibration
 
 
 def load_config(path: str | os.PathLike[str] | None) -> SensorConfig:
@@ -302,14 +260,7 @@ def load_config(path: str | os.PathLike[str] | None) -> SensorConfig:
     if path is None:
         return SensorConfig()
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError("--config", f"cannot read {p}: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("--config", f"{p} is not valid TOML: {exc}") from None
+    data = read_toml(p, error=ConfigError, key="--config")
     return replace(SensorConfig.from_dict(data, source=str(p)), path=p)
 
 
@@ -369,10 +320,7 @@ def write_calibration(path: str | os.PathLike[str], calibration: Calibration) ->
         )
         tail = lines[end:]
         new_text = "".join(lines[:start]) + block + ("\n" if tail else "") + "".join(tail)
-    try:
-        SensorConfig.from_dict(tomllib.loads(new_text), source=source)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("calibration", f"would not be valid TOML: {exc}", source) from None
+    SensorConfig.from_dict(parse_toml(new_text, source, error=ConfigError), source=source)
     _replace_atomically(p, new_text.encode(), mode)
 
 

@@ -1,8 +1,11 @@
-"""The swing sensor's exception hierarchy.
+"""The swing sensor's exception hierarchy, rooted in :class:`SwingSensorError`.
 
-``PayloadError`` (wire format) and ``WitMotionError`` (frame codec) are
-``ValueError`` subclasses defined next to the code they guard, so that the
-ground station can import those modules without this one.
+``PayloadError`` (wire format, :mod:`swing_sensor.payload`) and ``WitMotionError``
+(frame codec, :mod:`swing_sensor.witmotion`) are defined next to the code they
+guard and derive from :class:`SwingSensorError` and ``ValueError``. This module
+needs the standard library alone (and :mod:`twinlift.errors`), so the ground
+station and the emulator import those two modules without the sensor's
+dependencies.
 """
 
 from __future__ import annotations

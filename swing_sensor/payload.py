@@ -2,7 +2,7 @@
 
 The ground station imports this module to decode and validate what the
 sensor publishes, and records :data:`SAMPLE_SCHEMA` alongside the samples in
-MCAP. Dependency-light on purpose: stdlib only.
+MCAP. Dependency-light on purpose: stdlib only (and :mod:`swing_sensor.errors`).
 
 Topics (``PREFIX`` defaults to ``twinlift/swing``, configurable):
 
@@ -45,6 +45,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from swing_sensor.errors import SwingSensorError
+
 __all__ = [
     "DEFAULT_PREFIX",
     "PAYLOAD_VERSION",
@@ -76,7 +78,7 @@ State = Literal["online", "offline"]
 STATES: tuple[str, ...] = ("online", "offline")
 
 
-class PayloadError(ValueError):
+class PayloadError(SwingSensorError, ValueError):
     """A payload is not a valid swing-sensor message; the message names the field."""
 
 

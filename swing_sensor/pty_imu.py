@@ -14,7 +14,6 @@ import time
 import tty
 from pathlib import Path
 from types import TracebackType
-from typing import Self
 
 from swing_sensor.witmotion import GRAVITY, encode_acceleration, encode_angle, encode_angular_rate
 
@@ -107,7 +106,7 @@ class PtyImu:
             with contextlib.suppress(OSError):
                 os.close(fd)
 
-    def __enter__(self) -> Self:
+    def __enter__(self) -> PtyImu:
         return self
 
     def __exit__(

@@ -17,6 +17,7 @@ import logging
 import os
 import time
 from collections.abc import Callable
+from typing import Any
 
 import serial
 
@@ -182,10 +183,11 @@ class SerialReader:
         self.connected = True
         self._on_state(True)
         stopper = asyncio.ensure_future(stop.wait())
+        waiters: set[asyncio.Future[Any]] = {lost, stopper}  # a str and a bool result
         try:
             while True:
                 done, _ = await asyncio.wait(
-                    {lost, stopper},
+                    waiters,
                     timeout=self._silence_s / 4,
                     return_when=asyncio.FIRST_COMPLETED,
                 )

@@ -25,6 +25,8 @@ import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from swing_sensor.errors import SwingSensorError
+
 __all__ = [
     "ACCEL_FULL_SCALE",
     "ANGLE_FULL_SCALE",
@@ -63,7 +65,7 @@ _INT16_MIN, _INT16_MAX = -32768, 32767
 _BODY = struct.Struct("<4h")
 
 
-class WitMotionError(ValueError):
+class WitMotionError(SwingSensorError, ValueError):
     """A value cannot be encoded as, or a buffer is not, a WitMotion frame."""
 
 

@@ -105,9 +105,10 @@ async def subscribed(
 
 
 @contextlib.asynccontextmanager
-async def running_service(config: SensorConfig) -> AsyncIterator[SwingService]:
-    """A :class:`SwingService` running in the background; stopped on exit."""
-    service = SwingService(config)
+async def running_service(config: SensorConfig, **kw: Any) -> AsyncIterator[SwingService]:
+    """A :class:`SwingService` (``kw``: its keyword arguments) running in the background;
+    stopped on exit."""
+    service = SwingService(config, **kw)
     stop = asyncio.Event()
     task = asyncio.create_task(service.run(stop))
     try:

@@ -76,28 +76,82 @@ def test_router_table_round_trip() -> None:
 
 
 @pytest.mark.parametrize(
-    ("table", "key"),
+    ("table", "key", "problem"),
     [
-        ({"fcc": "udpin:127.0.0.1:1"}, "router.fcc"),
-        ({"gcs": ["udpout:127.0.0.1:1", "bogus"]}, "router.gcs[1]"),
-        ({"gcs": 5}, "router.gcs"),
-        ({"sysid": 300}, "router.sysid"),
-        ({"status_mqtt": "http://x:1"}, "router.status_mqtt"),
-        ({"watchdog": {"setpoint_timeout_s": -1}}, "router.watchdog.setpoint_timeout_s"),
-        ({"watchdog": {"setpoint_timeout_s": 0.04}}, "router.watchdog.setpoint_timeout_s"),
-        ({"watchdog": {"heartbeat_timeout_s": 1.0}}, "router.watchdog.heartbeat_timeout_s"),
-        ({"status_interval_s": 0.05}, "router.status_interval_s"),
-        ({"watchdog": {"failsafe": "rtl"}}, "router.watchdog.failsafe"),
-        ({"watchdog": {"timeout": 0.3}}, "router.watchdog.timeout"),
-        ({"watchdog": {"enabled": "yes"}}, "router.watchdog.enabled"),
-        ({"watchdog": 3}, "router.watchdog"),
+        ({"fcc": "udpin:127.0.0.1:1"}, "router.fcc", "unknown key (did you mean 'fc'?)"),
+        ({"gcs": ["udpout:127.0.0.1:1", "bogus"]}, "router.gcs[1]", "expected udpin:HOST:PORT"),
+        ({"gcs": 5}, "router.gcs", "must be a string or a list of strings, got 5"),
+        ({"sysid": 300}, "router.sysid", "300 is outside the allowed range [0, 255]"),
+        ({"status_mqtt": "http://x:1"}, "router.status_mqtt", "expected mqtt://HOST:PORT"),
+        (
+            {"watchdog": {"setpoint_timeout_s": -1}},
+            "router.watchdog.setpoint_timeout_s",
+            "-1 is outside the allowed range [0.05, 10] s",
+        ),
+        (
+            {"watchdog": {"setpoint_timeout_s": 0.04}},
+            "router.watchdog.setpoint_timeout_s",
+            "0.04 is outside the allowed range [0.05, 10] s",
+        ),
+        (
+            {"watchdog": {"heartbeat_timeout_s": 1.0}},
+            "router.watchdog.heartbeat_timeout_s",
+            "1 is outside the allowed range [1.5, 60] s",
+        ),
+        (
+            {"status_interval_s": 0.05},
+            "router.status_interval_s",
+            "0.05 is outside the allowed range [0.1, 3600] s",
+        ),
+        (
+            {"watchdog": {"failsafe": "rtl"}},
+            "router.watchdog.failsafe",
+            "must be one of hold, land, got 'rtl'",
+        ),
+        (
+            {"watchdog": {"failsafe": "hodl"}},
+            "router.watchdog.failsafe",
+            "got 'hodl' (did you mean 'hold'?)",
+        ),
+        (
+            {"watchdog": {"timeout": 0.3}},
+            "router.watchdog.timeout",
+            "unknown key (known: enabled, failsafe, fresh_setpoints, heartbeat_timeout_s,",
+        ),
+        (
+            {"watchdog": {"setpoint_timout_s": 0.3}},
+            "router.watchdog.setpoint_timout_s",
+            "unknown key (did you mean 'setpoint_timeout_s'?)",
+        ),
+        ({"watchdog": {"enabled": "yes"}}, "router.watchdog.enabled", "must be true or false"),
+        ({"watchdog": 3}, "router.watchdog", "must be a table, got int"),
     ],
 )
-def test_bad_router_table_names_the_key(table: dict, key: str) -> None:
+def test_bad_router_table_names_the_key(table: dict, key: str, problem: str) -> None:
     with pytest.raises(ConfigError) as err:
         RouterConfig.from_dict(table)
     assert err.value.key == key
     assert str(err.value).startswith(key + ":")
+    assert problem in err.value.message
+
+
+def test_failsafe_is_case_insensitive() -> None:
+    cfg = RouterConfig.from_dict({"watchdog": {"failsafe": "LAND"}})
+    assert cfg.watchdog.failsafe is Failsafe.LAND
+
+
+def test_errors_in_a_file_name_the_file_and_the_key(tmp_path: Path) -> None:
+    path = tmp_path / "r.toml"
+    path.write_text('[router]\nfc = "tcp:1.2.3.4:5"\n')
+    with pytest.raises(EndpointError) as err:
+        load_config(path)
+    assert err.value.key == "router.fc"
+    assert str(err.value).startswith(f"{path}: router.fc: unknown endpoint type 'tcp'")
+    path.write_text("[router.watchdog]\nretry_interval_s = 0.001\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert err.value.key == "router.watchdog.retry_interval_s"
+    assert str(err.value).startswith(f"{path}: router.watchdog.retry_interval_s: 0.001 is outside")
 
 
 def test_example_config_loads() -> None:
@@ -113,10 +167,17 @@ def test_bad_toml_file_is_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         load_config(bad)
     assert str(bad) in str(err.value)
+    assert "not valid TOML" in str(err.value)
     missing = tmp_path / "none.toml"
     missing.write_text("[other]\n")
-    with pytest.raises(ConfigError, match="missing \\[router\\]"):
+    with pytest.raises(ConfigError) as err:
         load_config(missing)
+    assert err.value.key == "router"
+    assert str(err.value) == f"{missing}: router: missing table"
+    with pytest.raises(ConfigError) as err:
+        load_config(tmp_path / "absent.toml")
+    assert err.value.key == "--config"
+    assert "cannot read" in str(err.value)
 
 
 def test_options_override_the_file(tmp_path: Path) -> None:
@@ -136,19 +197,23 @@ def test_options_override_the_file(tmp_path: Path) -> None:
     assert cfg.watchdog.failsafe is Failsafe.LAND
 
 
+OUTSIDE = "is outside the allowed range"
+
+
 @pytest.mark.parametrize(
-    ("option", "value"),
+    ("option", "value", "problem"),
     [
-        ("--watchdog-timeout", "0.04"),
-        ("--watchdog-timeout", "11"),
-        ("--watchdog-timeout", "nan"),
-        ("--heartbeat-timeout", "1.0"),
-        ("--heartbeat-timeout", "0.5"),
-        ("--status-interval", "0.05"),
-        ("--status-interval", "0"),
+        ("--watchdog-timeout", "0.04", f"0.04 {OUTSIDE} [0.05, 10] s"),
+        ("--watchdog-timeout", "11", f"11 {OUTSIDE} [0.05, 10] s"),
+        ("--watchdog-timeout", "nan", "must be finite, got nan"),
+        ("--heartbeat-timeout", "1.0", f"1 {OUTSIDE} [1.5, 60] s"),
+        ("--heartbeat-timeout", "0.5", f"0.5 {OUTSIDE} [1.5, 60] s"),
+        ("--status-interval", "0.05", f"0.05 {OUTSIDE} [0.1, 3600] s"),
+        ("--status-interval", "0", f"0 {OUTSIDE} [0.1, 3600] s"),
+        ("--sysid", "0", f"0 {OUTSIDE} [1, 255]"),
     ],
 )
-def test_options_are_validated_like_the_file(option: str, value: str) -> None:
+def test_options_are_validated_like_the_file(option: str, value: str, problem: str) -> None:
     import argparse
 
     parser = argparse.ArgumentParser()
@@ -159,7 +224,7 @@ def test_options_are_validated_like_the_file(option: str, value: str) -> None:
     with pytest.raises(ConfigError) as err:
         config_from_args(args)
     assert err.value.key == option
-    assert str(err.value).startswith(option + ":")
+    assert str(err.value) == f"{option}: {problem}"
 
 
 def test_options_at_the_lower_bounds_are_accepted() -> None:

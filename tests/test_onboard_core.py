@@ -17,16 +17,25 @@ import pytest
 from pymavlink.dialects.v20 import all as mavlink
 from support.mavfakes import pty_pair
 
-from onboard import px4
 from onboard.config import RouterConfig
-from onboard.endpoints import SerialLink, UdpLink, _UdpProtocol, parse_endpoint
+from onboard.endpoints import (
+    DataCallback,
+    EndpointSpec,
+    Link,
+    SerialLink,
+    StateCallback,
+    UdpLink,
+    UdpProtocol,
+    parse_endpoint,
+)
 from onboard.framing import MavFramer
 from onboard.router import Router
 from onboard.watchdog import WatchdogConfig, WatchdogState
+from twinlift.px4 import FlightMode
 
 pytestmark = pytest.mark.timeout(30)
 
-OFFBOARD = px4.custom_mode(px4.MAIN_OFFBOARD)
+OFFBOARD = FlightMode.OFFBOARD.custom_mode
 TIMEOUT = 0.3
 VEHICLE = 1
 GCS = 245
@@ -41,8 +50,28 @@ class Clock:
         return self.t
 
 
+class RecordingLink(Link):
+    """A link that never opens: bytes go in with :meth:`deliver`, sends are recorded."""
+
+    def __init__(
+        self, spec: EndpointSpec, on_data: DataCallback, on_state: StateCallback, **_: object
+    ) -> None:
+        super().__init__(spec, on_data, on_state)
+        self.sent: list[bytes] = []
+
+    async def open(self) -> None:
+        pass
+
+    def send(self, data: bytes) -> bool:
+        self.sent.append(data)
+        return True
+
+    def close(self) -> None:
+        pass
+
+
 class Core:
-    """A Router whose links never open: frames go in by hand, sends are recorded."""
+    """A Router on recording links and a synthetic clock: frames go in by hand."""
 
     def __init__(self) -> None:
         self.clock = Clock()
@@ -51,10 +80,15 @@ class Core:
             gcs=(parse_endpoint("udpout:127.0.0.1:9", side="gcs"),),
             watchdog=WatchdogConfig(setpoint_timeout_s=TIMEOUT),
         )
-        self.router = Router(cfg, clock=self.clock)
-        self.to_fc: list[bytes] = []
-        self.router._fc.send = lambda data: self.to_fc.append(data) or True  # type: ignore[method-assign]
-        self.router._gcs[0].send = lambda data: True  # type: ignore[method-assign]
+        links: list[RecordingLink] = []
+
+        def make(spec: EndpointSpec, on_data, on_state, **kw: object) -> RecordingLink:
+            links.append(RecordingLink(spec, on_data, on_state))
+            return links[-1]
+
+        self.router = Router(cfg, clock=self.clock, link_factory=make)
+        self.fc_link, self.gcs_link = links
+        self.to_fc = self.fc_link.sent
         self.fc = {c: mavlink.MAVLink(None, srcSystem=VEHICLE, srcComponent=c) for c in (1, 154)}
         self.gcs = {c: mavlink.MAVLink(None, srcSystem=GCS, srcComponent=c) for c in (190, 191)}
 
@@ -69,7 +103,7 @@ class Core:
         self.clock.t = round(self.clock.t + dt, 9)
         if int(self.clock.t) != int(before):
             self.gcs_heartbeat()  # 1 Hz, as MAVSDK
-        self.router._on_timer()  # what the event-loop timer does at a deadline
+        self.router.gate.poll()  # what the event-loop timer does at a deadline
 
     def fc_heartbeat(self, custom_mode: int, compid: int = 1, **kw) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
@@ -80,13 +114,13 @@ class Core:
             mavlink.MAV_STATE_ACTIVE,
             3,
         )
-        self.router._from_fc(self.router._fc, self._pack(self.fc[compid], msg))
+        self.fc_link.deliver(self._pack(self.fc[compid], msg))
 
     def gcs_heartbeat(self, compid: int = 190) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
         )
-        self.router._from_gcs(self.router._gcs[0], self._pack(self.gcs[compid], msg))
+        self.gcs_link.deliver(self._pack(self.gcs[compid], msg))
 
     def setpoint(self, value: float, kind: str = "attitude", compid: int = 190) -> None:
         t_ms = int(self.clock.t * 1000)
@@ -98,7 +132,7 @@ class Core:
             msg = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, VEHICLE, 1, 1, 0, 0.0, 0.0, value, 0, 0, 0, 0, 0, 0, 0, 0
             )
-        self.router._from_gcs(self.router._gcs[0], self._pack(self.gcs[compid], msg))
+        self.gcs_link.deliver(self._pack(self.gcs[compid], msg))
 
     def failsafe_commands(self) -> list:
         framer = MavFramer(datagram=True)
@@ -119,7 +153,7 @@ class Core:
         for i in range(100):
             self.advance(0.01)
             self.setpoint(0.6 + 1e-3 * i)
-        assert self.router.watchdog.state is WatchdogState.WATCHING
+        assert self.router.gate.watchdog.state is WatchdogState.WATCHING
 
 
 def test_other_components_heartbeats_do_not_move_the_watchdog() -> None:
@@ -127,10 +161,10 @@ def test_other_components_heartbeats_do_not_move_the_watchdog() -> None:
     core.offboard_flight()
     # A gimbal on the vehicle's sysid reports custom_mode 0: not the autopilot.
     core.fc_heartbeat(0, compid=154, type=mavlink.MAV_TYPE_GIMBAL)
-    assert core.router.watchdog.state is WatchdogState.WATCHING
-    assert core.router.autopilot == (VEHICLE, 1)
+    assert core.router.gate.watchdog.state is WatchdogState.WATCHING
+    assert core.router.vehicle.autopilot == (VEHICLE, 1)
     core.advance(TIMEOUT + 0.01)  # silence
-    assert core.router.watchdog.state is WatchdogState.TRIPPED
+    assert core.router.gate.watchdog.state is WatchdogState.TRIPPED
     (cmd,) = core.failsafe_commands()
     assert (cmd.target_system, cmd.target_component) == (VEHICLE, 1)
 
@@ -146,10 +180,10 @@ def test_two_frozen_setpoint_streams_alternating_trip(alternation: str) -> None:
             core.setpoint(0.7, "attitude" if i % 2 else "position")
         else:
             core.setpoint(0.7 if i % 2 else 0.8, compid=190 if i % 2 else 191)
-        if core.router.watchdog.trips:
+        if core.router.gate.watchdog.trips:
             break
-    assert core.router.watchdog.trips == 1, "two frozen streams were taken for a live one"
-    assert "frozen" in core.router.watchdog.last_trip_reason
+    assert core.router.gate.watchdog.trips == 1, "two frozen streams were taken for a live one"
+    assert "frozen" in core.router.gate.watchdog.last_trip_reason
     # Each stream's first frozen value is a change (new stream, new value): the
     # last change is two steps after the freeze.
     assert TIMEOUT < round(core.clock.t - t_frozen, 6) <= TIMEOUT + 0.035  # 10 ms steps
@@ -162,8 +196,8 @@ def test_one_live_stream_among_frozen_ones_keeps_watching() -> None:
         core.advance(0.01)
         core.setpoint(0.7 + 1e-3 * i, "attitude")  # live
         core.setpoint(0.2, "position")  # frozen
-    assert core.router.watchdog.state is WatchdogState.WATCHING
-    assert core.router.watchdog.trips == 0
+    assert core.router.gate.watchdog.state is WatchdogState.WATCHING
+    assert core.router.gate.watchdog.trips == 0
 
 
 def test_router_publishes_its_trip_latency() -> None:
@@ -176,6 +210,47 @@ def test_router_publishes_its_trip_latency() -> None:
     wd = core.router.status()["watchdog"]
     assert wd["trips"] == 1
     assert wd["last_trip_latency_s"] == pytest.approx(core.clock.t - t_last_change, abs=1e-6)
+
+
+def _frames(data: list[bytes]) -> list:
+    framer = MavFramer(datagram=True)
+    return [f.msg for d in data for f in framer.feed(d)]
+
+
+def test_the_ack_of_the_routers_own_failsafe_is_not_forwarded() -> None:
+    core = Core()
+    core.offboard_flight()
+    core.advance(TIMEOUT + 0.01)  # silence: the router commands hold
+    assert core.failsafe_commands()
+    core.gcs_link.sent.clear()
+    for compid in (191, 190):  # the router's command, then a ground station's
+        ack = mavlink.MAVLink_command_ack_message(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED, 0, 0, VEHICLE, compid
+        )
+        core.fc_link.deliver(Core._pack(core.fc[1], ack))
+    acks = [m for m in _frames(core.gcs_link.sent) if m.get_type() == "COMMAND_ACK"]
+    assert [a.target_component for a in acks] == [190]
+    # The refused failsafe is reported to the ground stations and in the status.
+    texts = [m.text for m in _frames(core.gcs_link.sent) if m.get_type() == "STATUSTEXT"]
+    assert any("failsafe command rejected" in t for t in texts), texts
+    events = core.router.status()["events"]
+    assert events[-1]["text"] == f"failsafe command rejected (result {mavlink.MAV_RESULT_DENIED})"
+    assert events[-1]["severity"] == 2
+
+
+def test_named_values_and_status_come_from_the_parts() -> None:
+    core = Core()
+    core.offboard_flight()
+    core.advance(TIMEOUT + 0.01)
+    values = dict(core.router.named_values())
+    assert values["obr_wdg"] == 2  # tripped
+    assert values["obr_trips"] == 1
+    assert values["obr_down"] == core.router.down.frames > 200
+    status = core.router.status()
+    assert status["vehicle_sysid"] == VEHICLE
+    assert status["watchdog"]["state"] == "tripped"
+    assert status["watchdog"]["fc_mode"] == "OFFBOARD"
+    assert "silent" in status["watchdog"]["last_trip_reason"]
 
 
 # -- links ---------------------------------------------------------------------
@@ -244,12 +319,13 @@ class _FullTransport:
 def test_udp_sends_are_dropped_beyond_the_queue_cap_and_icmp_errors_counted() -> None:
     link = UdpLink(parse_endpoint("udpout:127.0.0.1:9", side="gcs"), None, None)  # type: ignore[arg-type]
     transport = _FullTransport(0)
-    link._transport = transport  # type: ignore[assignment]
+    protocol = UdpProtocol(link)
+    protocol.connection_made(transport)
     assert link.send(b"x" * 100)
     transport.queued = UdpLink.max_buffer - 50  # the socket would block: asyncio queues
     assert not link.send(b"x" * 100)
     assert transport.sent == [b"x" * 100]
-    _UdpProtocol(link).error_received(ConnectionRefusedError())
+    protocol.error_received(ConnectionRefusedError())
     assert link.send_errors == 1
 
 

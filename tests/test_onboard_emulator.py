@@ -13,7 +13,7 @@ import support.emulator as sim_testing  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink
 from support.mavfakes import LOOPBACK, FakeGroundStation, Received, RouterProcess, wait_until
 
-from onboard import px4
+from twinlift.px4 import FlightMode, describe_custom_mode, is_offboard
 
 TIMEOUT = 0.3
 pytestmark = pytest.mark.timeout(90)
@@ -75,14 +75,14 @@ def stack(status_path: Path) -> Iterator[tuple[FakeGroundStation, RouterProcess,
             wait_until(lambda: len(gcs.messages("HEARTBEAT")) > 1, 5, "link up")
             t = time.monotonic()
             gcs.request_offboard()
-            _mode_at(gcs, t, px4.is_offboard)
+            _mode_at(gcs, t, is_offboard)
             time.sleep(0.5)  # a healthy stream: the vehicle stays in OFFBOARD
-            assert px4.is_offboard(gcs.messages("HEARTBEAT")[-1].msg.custom_mode)
+            assert is_offboard(gcs.messages("HEARTBEAT")[-1].msg.custom_mode)
             yield gcs, router, emulator
 
 
 def _is_hold(mode: int) -> bool:
-    return px4.main_mode(mode) == px4.MAIN_AUTO and px4.sub_mode(mode) == px4.SUB_AUTO_LOITER
+    return FlightMode.from_custom_mode(mode) is FlightMode.HOLD
 
 
 @pytest.mark.parametrize("failure", ["frozen", "silent"])
@@ -90,8 +90,8 @@ def test_emulated_vehicle_ends_in_hold(stack, failure: str, status_path: Path) -
     gcs, router, _ = stack
     t = time.monotonic()
     gcs.plan.mode = failure
-    hold = _mode_at(gcs, t, lambda mode: not px4.is_offboard(mode))
-    assert _is_hold(hold.msg.custom_mode), px4.mode_name(hold.msg.custom_mode)
+    hold = _mode_at(gcs, t, lambda mode: not is_offboard(mode))
+    assert _is_hold(hold.msg.custom_mode), describe_custom_mode(hold.msg.custom_mode)
     # The acceptance bound on the router's own clock: timeout + 50 ms.
     measured = _trip_status(status_path)["watchdog"]["last_trip_latency_s"]
     assert TIMEOUT < measured <= TIMEOUT + 0.05, f"router measured {measured:.4f} s"
@@ -109,7 +109,7 @@ def test_restarted_ground_station_takes_over_the_emulated_vehicle(stack) -> None
     gcs, router, _ = stack
     t = time.monotonic()
     gcs.plan.mode = "frozen"
-    _mode_at(gcs, t, lambda mode: not px4.is_offboard(mode))
+    _mode_at(gcs, t, lambda mode: not is_offboard(mode))
     port, sysid = gcs.port, gcs.target_sysid
     gcs.close()
     with FakeGroundStation(port=port, target_sysid=sysid) as gcs2:
@@ -118,9 +118,9 @@ def test_restarted_ground_station_takes_over_the_emulated_vehicle(stack) -> None
         time.sleep(0.1)
         t = time.monotonic()
         gcs2.request_offboard()
-        back = _mode_at(gcs2, t, px4.is_offboard)
+        back = _mode_at(gcs2, t, is_offboard)
         ack = gcs2.wait_for("COMMAND_ACK", lambda m: m.command == 176, timeout=2, since=t)
         assert ack.msg.result == mavlink.MAV_RESULT_ACCEPTED
         time.sleep(0.8)
         later = [r for r in gcs2.messages("HEARTBEAT", since=back.t) if _autopilot_heartbeat(r.msg)]
-        assert later and all(px4.is_offboard(r.msg.custom_mode) for r in later)
+        assert later and all(is_offboard(r.msg.custom_mode) for r in later)

@@ -249,7 +249,7 @@ def test_validate_only_path_agrees_with_full_pymavlink_decode(datagram: bool) ->
 
 
 def test_setpoint_target_and_content_read_from_bytes_match_pymavlink() -> None:
-    from onboard.router import _setpoint_content, _setpoint_target
+    from onboard.messages import setpoint_content, setpoint_target
 
     rng = random.Random(8)
     mav = _encoder(245, 190)
@@ -274,13 +274,13 @@ def test_setpoint_target_and_content_read_from_bytes_match_pymavlink() -> None:
         (fast,) = framer.feed(frame)
         (full,) = decoder.feed(frame)
         assert fast.msg is None
-        assert _setpoint_target(fast) == full.msg.target_system == target
+        assert setpoint_target(fast) == full.msg.target_system == target
         # Same content at another time (and another sequence number): same key.
         later = type(msg)(i + 1000, *[getattr(msg, f) for f in msg.get_fieldnames()[1:]])
         (same,) = framer.feed(_pack(mav, later))
-        assert _setpoint_content(same) == _setpoint_content(fast)
+        assert setpoint_content(same) == setpoint_content(fast)
     a = mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5)
     b = mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.51)
     (fa,) = framer.feed(_pack(mav, a))
     (fb,) = framer.feed(_pack(mav, b))
-    assert _setpoint_content(fa) != _setpoint_content(fb)
+    assert setpoint_content(fa) != setpoint_content(fb)

@@ -19,7 +19,7 @@ from support.mavfakes import (
     wait_until,
 )
 
-from onboard import px4
+from twinlift.px4 import FlightMode
 
 TIMEOUT = 0.3
 SLACK = 0.05  # the acceptance bound: trip within timeout + 50 ms, as the router measures it
@@ -27,8 +27,8 @@ SLACK = 0.05  # the acceptance bound: trip within timeout + 50 ms, as the router
 # wall-clock figures are the benchmark's (bench/bench_onboard_latency.py).
 E2E_SLACK = 0.25
 ROUTER_COMPID = 191
-OFFBOARD = px4.custom_mode(px4.MAIN_OFFBOARD)
-HOLD = px4.custom_mode(px4.MAIN_AUTO, px4.SUB_AUTO_LOITER)
+OFFBOARD = FlightMode.OFFBOARD.custom_mode
+HOLD = FlightMode.HOLD.custom_mode
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -166,7 +166,7 @@ def test_malformed_frames_are_dropped_and_counted(status_path: Path) -> None:
             status_path, lambda s: s["gcs_to_fc"]["malformed"] == 1, "malformed count down"
         )
         # The router keeps running.
-        assert router.proc is not None and router.proc.poll() is None
+        assert router.running
 
 
 def test_odd_but_valid_commands_pass_and_the_router_survives(status_path: Path) -> None:
@@ -278,10 +278,8 @@ def test_watchdog_fires_within_timeout_and_vehicle_holds(
     latency = command.t - gcs.plan.last_changed_t
     assert TIMEOUT - 0.02 < latency <= TIMEOUT + E2E_SLACK, f"watchdog fired after {latency:.3f} s"
     assert command.msg.get_header().srcComponent == ROUTER_COMPID
-    assert (int(command.msg.param2), int(command.msg.param3)) == (
-        px4.MAIN_AUTO,
-        px4.SUB_AUTO_LOITER,
-    )
+    mode = FlightMode.from_main_sub(int(command.msg.param2), int(command.msg.param3))
+    assert mode is FlightMode.HOLD
     assert fc.mode == HOLD
     s = _wait_status(status_path, lambda s: s["watchdog"]["state"] == "locked", "locked")
     assert failure in s["watchdog"]["last_trip_reason"]
@@ -340,7 +338,7 @@ def test_restarted_ground_station_takes_over(
     offboard_cmds = lambda since: [  # noqa: E731
         r
         for r in fc.messages("COMMAND_LONG", since=since)
-        if int(r.msg.param2) == px4.MAIN_OFFBOARD
+        if int(r.msg.param2) == FlightMode.OFFBOARD.main
     ]
     assert offboard_cmds(t_refused) == []
     assert fc.mode == HOLD

@@ -83,7 +83,7 @@ def test_serial_link_passes_traffic_and_survives_replugging(tmp_path: Path) -> N
                 got = _read_master(master2, len(d))
                 (frame,) = MavFramer(datagram=False).feed(got)
                 assert frame.raw == d
-            assert router.proc is not None and router.proc.poll() is None
+            assert router.running
 
 
 def test_missing_serial_port_at_start_is_waited_for(tmp_path: Path) -> None:
@@ -96,4 +96,4 @@ def test_missing_serial_port_at_start_is_waited_for(tmp_path: Path) -> None:
             frame = _frames(mavlink.MAVLink(None, 1, 1), random.Random(1), 1)[0]
             os.write(master, frame)
             wait_until(lambda: _fc_frames_at(gcs) == frame, 5, "frame from the late port")
-            assert router.proc is not None and router.proc.poll() is None
+            assert router.running

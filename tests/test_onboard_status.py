@@ -95,4 +95,4 @@ def test_missing_broker_does_not_affect_forwarding() -> None:
                 lambda: [r.raw for r in gcs.messages("ATTITUDE")] == frames, 5, "forwarded frames"
             )
             wait_until(lambda: "MQTT status broker" in router.log(), 5, "broker warning in the log")
-            assert router.proc is not None and router.proc.poll() is None
+            assert router.running

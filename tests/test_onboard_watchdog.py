@@ -6,7 +6,6 @@ import math
 
 import pytest
 
-from onboard import px4
 from onboard.watchdog import (
     CommandFailsafe,
     Failsafe,
@@ -17,10 +16,11 @@ from onboard.watchdog import (
     WatchdogState,
     setpoint_key,
 )
+from twinlift.px4 import FlightMode
 
-OFFBOARD = px4.custom_mode(px4.MAIN_OFFBOARD)
-HOLD = px4.custom_mode(px4.MAIN_AUTO, px4.SUB_AUTO_LOITER)
-LAND = px4.custom_mode(px4.MAIN_AUTO, px4.SUB_AUTO_LAND)
+OFFBOARD = FlightMode.OFFBOARD.custom_mode
+HOLD = FlightMode.HOLD.custom_mode
+LAND = FlightMode.LAND.custom_mode
 GCS = 245
 DT = 0.01
 TIMEOUT_DEFAULT = WatchdogConfig().setpoint_timeout_s
@@ -90,7 +90,8 @@ def test_trips_just_after_the_timeout(timeout: float, failure: str) -> None:
     sim.run(timeout + 0.2, setpoint=None if failure == "silent" else "frozen")
     t_cmd, cmd = sim.commands[0]
     assert timeout < t_cmd - t_last <= timeout + DT + 1e-9
-    assert (cmd.main, cmd.sub) == (px4.MAIN_AUTO, px4.SUB_AUTO_LOITER)
+    assert cmd.mode is FlightMode.HOLD
+    assert (cmd.main, cmd.sub) == (4, 3)  # AUTO.LOITER on the wire
     assert sim.wd.state is WatchdogState.TRIPPED
     assert failure in sim.wd.last_trip_reason
     assert any(r.severity == 2 for r in sim.reports)
@@ -144,7 +145,8 @@ def test_land_failsafe() -> None:
     sim.offboard_flight()
     sim.run(0.5, setpoint=None)
     _, cmd = sim.commands[0]
-    assert (cmd.main, cmd.sub) == (px4.MAIN_AUTO, px4.SUB_AUTO_LAND)
+    assert cmd.mode is FlightMode.LAND
+    assert (cmd.main, cmd.sub) == (4, 6)  # AUTO.LAND on the wire
 
 
 def _tripped_and_held() -> Sim:

@@ -7,7 +7,6 @@ import re
 from pathlib import Path
 
 import pytest
-import tomllib
 
 import swing_sensor
 from swing_sensor.calibration import Calibration
@@ -18,6 +17,7 @@ from swing_sensor.config import (
     write_calibration,
 )
 from swing_sensor.errors import ConfigError
+from twinlift.tables import parse_toml
 
 EXAMPLE = Path(swing_sensor.__file__).parent / "deploy" / "swing-sensor.toml"
 
@@ -38,42 +38,72 @@ def test_defaults_without_a_file():
 
 
 @pytest.mark.parametrize(
-    ("d", "key"),
+    ("d", "key", "problem"),
     [
-        ({"baud": "fast"}, "baud"),
-        ({"baud": 0}, "baud"),
-        ({"prot": "/dev/ttyUSB0"}, "prot"),
-        ({"broker": "http://x"}, "broker"),
-        ({"broker": "mqtt://:1883"}, "broker"),
-        ({"broker": "mqtt://h:99999"}, "broker"),
-        ({"topic_prefix": "a/#"}, "topic_prefix"),
-        ({"imu": "mpu6050"}, "imu"),
-        ({"rate_hz": -100}, "rate_hz"),
-        ({"stillness": {"max_rate_deg_s": "x"}}, "stillness.max_rate_deg_s"),
-        ({"stillness": {"duraton_s": 5}}, "stillness.duraton_s"),
-        ({"calibration": {"date": "today"}}, "calibration.offset_rad"),
-        ({"calibration": {"offset_rad": 4.0}}, "calibration.offset_rad"),
-        ({"calibration": {"offset_rad": 0.1, "samples": -3}}, "calibration.samples"),
+        ({"baud": "fast"}, "baud", "must be an integer, got 'fast'"),
+        ({"baud": 0}, "baud", "0 is outside the allowed range [50, inf]"),
+        ({"prot": "/dev/ttyUSB0"}, "prot", "unknown key (did you mean 'port'?)"),
+        ({"port": ""}, "port", "must not be empty"),
+        ({"broker": "http://x"}, "broker", "scheme must be 'mqtt'"),
+        ({"broker": "mqtt://:1883"}, "broker", "missing host"),
+        ({"broker": "mqtt://h:99999"}, "broker", "invalid port"),
+        ({"topic_prefix": "a/#"}, "topic_prefix", "without wildcards"),
+        ({"imu": "mpu6050"}, "imu", "must be one of witmotion, got 'mpu6050'"),
+        ({"rate_hz": -100}, "rate_hz", "must be positive, got -100"),
+        ({"stillness": {"max_rate_deg_s": "x"}}, "stillness.max_rate_deg_s", "must be a number"),
+        (
+            {"stillness": {"min_fraction": 1.5}},
+            "stillness.min_fraction",
+            "1.5 is outside the allowed range [0, 1]",
+        ),
+        (
+            {"stillness": {"duraton_s": 5}},
+            "stillness.duraton_s",
+            "unknown key (did you mean 'duration_s'?)",
+        ),
+        ({"stillness": 3}, "stillness", "must be a table, got int"),
+        ({"calibration": {"date": "today"}}, "calibration.offset_rad", "missing"),
+        (
+            {"calibration": {"offset_rad": 4.0}},
+            "calibration.offset_rad",
+            "4 is outside the allowed range [-3.14159, 3.14159] rad",
+        ),
+        (
+            {"calibration": {"offset_rad": 0.1, "samples": -3}},
+            "calibration.samples",
+            "-3 is outside the allowed range [0, inf]",
+        ),
     ],
 )
-def test_bad_values_name_the_key(d, key):
+def test_bad_values_name_the_key(d, key, problem):
     with pytest.raises(ConfigError) as info:
         SensorConfig.from_dict(d, source="test.toml")
     assert info.value.key == key
     assert str(info.value).startswith(f"test.toml: {key}:")
+    assert problem in info.value.message
 
 
 def test_bad_files_are_reported_with_their_path(tmp_path):
-    with pytest.raises(ConfigError, match="cannot read"):
-        load_config(tmp_path / "missing.toml")
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(ConfigError) as info:
+        load_config(missing)
+    assert info.value.key == "--config"
+    assert str(info.value).startswith(f"--config: cannot read {missing}")
     bad = tmp_path / "bad.toml"
     bad.write_text("port = \n")
-    with pytest.raises(ConfigError, match="bad.toml is not valid TOML"):
+    with pytest.raises(ConfigError) as info:
         load_config(bad)
+    assert str(info.value).startswith(f"{bad}: not valid TOML")
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('port = "/dev/tty\u00e9"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin.toml: not UTF-8 text \(byte 16, line 1\)"):
+        load_config(latin)
     wrong = tmp_path / "wrong.toml"
     wrong.write_text("baud = -1\n")
-    with pytest.raises(ConfigError, match=r"wrong.toml: baud: expected an integer"):
+    with pytest.raises(ConfigError) as info:
         load_config(wrong)
+    assert info.value.key == "baud"
+    assert str(info.value) == f"{wrong}: baud: -1 is outside the allowed range [50, inf]"
 
 
 def test_broker_url_credentials_and_overrides(tmp_path):
@@ -107,7 +137,7 @@ def test_write_calibration_keeps_the_rest_of_the_file(tmp_path):
     write_calibration(path, cal2)
     assert re.findall(r"^\[calibration\]", path.read_text(), flags=re.M) == ["[calibration]"]
     assert load_config(path).calibration == cal2
-    assert tomllib.loads(path.read_text())["stillness"]["duration_s"] == 5.0
+    assert parse_toml(path.read_text())["stillness"]["duration_s"] == 5.0
 
 
 def test_write_calibration_in_the_middle_and_into_a_new_file(tmp_path):
@@ -168,7 +198,7 @@ def test_write_calibration_validates_before_replacing_and_keeps_the_mode(tmp_pat
     config = tmp_path / "s.toml"
     config.write_text("baud = 9600\n")
     config.chmod(0o640)
-    with pytest.raises(ConfigError, match="calibration.offset_rad: must be within"):
+    with pytest.raises(ConfigError, match="calibration.offset_rad: 4 is outside the allowed range"):
         write_calibration(config, Calibration(4.0, "d"))  # beyond +-pi
     assert config.read_text() == "baud = 9600\n"  # untouched
     write_calibration(config, Calibration(0.25, "d"))

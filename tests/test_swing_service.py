@@ -28,6 +28,7 @@ from swing_sensor import cli
 from swing_sensor import witmotion as wm
 from swing_sensor.calibration import Calibration
 from swing_sensor.config import SensorConfig
+from swing_sensor.imu import WitMotionDecoder
 from swing_sensor.payload import decode_status
 from swing_sensor.pty_imu import PtyImu, tick_frames
 
@@ -165,7 +166,7 @@ def test_broker_restart_mid_stream_is_survived(imu, mosquitto, caplog):
     assert statuses[-1].state == "online"  # republished: the broker lost its retained copy
     assert status.counters["broker_reconnects"] == 1
     assert status.counters["samples_unsent"] >= 60
-    text = [r.getMessage() for r in caplog.records if r.name == "swing_sensor.service"]
+    text = [r.getMessage() for r in caplog.records if r.name == "swing_sensor.session"]
     assert sum("unavailable" in m for m in text) == 1  # logged once, not per retry
     assert sum("back after" in m for m in text) == 1
 
@@ -266,10 +267,10 @@ def test_cli_daemon_killed_leaves_its_last_will(broker, service_process):
 
 def test_daemon_keeps_running_while_broker_and_port_are_missing(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="swing_sensor")
-    from swing_sensor.broker import free_port
+    from twinlift.procs import free_tcp_port
 
     config = SensorConfig(
-        port=str(tmp_path / "no-such-tty"), broker=f"mqtt://127.0.0.1:{free_port()}"
+        port=str(tmp_path / "no-such-tty"), broker=f"mqtt://127.0.0.1:{free_tcp_port()}"
     )
 
     async def scenario():
@@ -302,7 +303,7 @@ def test_bad_config_exits_with_a_message_naming_the_key(tmp_path, capsys):
     bad = tmp_path / "s.toml"
     bad.write_text('baud = "fast"\n')
     assert cli.main(["run", "--config", str(bad)]) == 2
-    assert f"{bad}: baud: expected an integer" in capsys.readouterr().err
+    assert f"{bad}: baud: must be an integer, got 'fast'" in capsys.readouterr().err
 
 
 def test_monitor_command_prints_decoded_samples(imu, broker, service_process):
@@ -338,21 +339,21 @@ def test_a_processing_failure_is_counted_and_reading_goes_on(imu, broker, caplog
     config = config_for(imu, broker, calibration=Calibration(0.0, "d"))
     poison = math.pi / 8  # ticks at this angle make the (patched) decoder fail
 
+    poisoned = []
+
+    class FlakyDecoder(WitMotionDecoder):
+        def feed(self, data, t):
+            ticks = super().feed(data, t)
+            bad = [k for k in ticks if abs(k.angle_y - poison) < 1e-3]
+            if bad:
+                poisoned.extend(bad)
+                raise RuntimeError("decoder bug")
+            return ticks
+
     async def scenario():
-        async with subscribed(broker) as sub, running_service(config) as service:
+        service_cm = running_service(config, decoder=FlakyDecoder())
+        async with subscribed(broker) as sub, service_cm as service:
             await asyncio.wait_for(service.mqtt_connected.wait(), 5)
-            real_feed = service._decoder.feed
-            poisoned = []
-
-            def flaky_feed(data, t):
-                ticks = real_feed(data, t)
-                bad = [k for k in ticks if abs(k.angle_y - poison) < 1e-3]
-                if bad:
-                    poisoned.extend(bad)
-                    raise RuntimeError("decoder bug")
-                return ticks
-
-            service._decoder.feed = flaky_feed
             await stream_ticks(imu, [poison] * 3, [0.0] * 3)
             await wait_until(lambda: len(poisoned) == 3, 5, "the bad ticks read")
             await stream_ticks(imu, [0.2] * 5 + [0.3], [0.0] * 6)
@@ -387,13 +388,13 @@ def _decode_publish(packet: bytes) -> tuple[int, bytes, bytes]:
 # Remaining length = 23 + size: one byte up to 127, two up to 16383, three beyond.
 @pytest.mark.parametrize("size", [0, 100, 104, 105, 16360, 16361, 70000])
 def test_direct_publish_packets_are_well_formed(size):
-    from swing_sensor.service import _publish_packet
+    from swing_sensor.publisher import publish_packet
 
     topic, payload = (
         b"twinlift/swing/sample",
         bytes(range(256)) * (size // 256) + b"x" * (size % 256),
     )
-    assert _decode_publish(_publish_packet(topic, payload)) == (0x30, topic, payload)
+    assert _decode_publish(publish_packet(topic, payload)) == (0x30, topic, payload)
 
 
 class _FakeSocket:
@@ -441,14 +442,37 @@ class _FakePaho:
 def test_direct_publish_keeps_order_and_reports_failures(
     behaviour, queued_before, rc, direct, queued
 ):
-    from swing_sensor.service import _SamplePublisher
+    from swing_sensor.publisher import SamplePublisher
 
     paho = _FakePaho(_FakeSocket(behaviour))
     if queued_before:
         paho.queued.append(b"earlier")
     client = type("Client", (), {"_client": paho})()
-    publisher = _SamplePublisher(client, "twinlift/swing/sample")
+    publisher = SamplePublisher(client, "twinlift/swing/sample")
     assert publisher.publish(b"sample") == rc
     assert len(paho.sock.sent) == direct and len(paho.queued) == queued
     paho.sock = None
     assert publisher.publish(b"sample") == 4  # no connection
+
+
+def test_offer_drops_fresh_samples_only_while_the_socket_stays_behind():
+    from swing_sensor.payload import SwingSample
+    from swing_sensor.publisher import MAX_BEHIND, SamplePublisher
+
+    paho = _FakePaho(_FakeSocket("ok"))
+    paho.queued.append(b"earlier")  # paho cannot write: the socket is behind
+    publisher = SamplePublisher(type("Client", (), {"_client": paho})(), "twinlift/swing/sample")
+    sample = SwingSample(t=1.0, seq=0, swing_angle=0.1, swing_rate=0.0, quality="ok")
+    assert [publisher.offer(sample) for _ in range(MAX_BEHIND)] == [0] * MAX_BEHIND  # queued
+    assert publisher.offer(sample) is None  # a backlog, not fresh data: dropped
+    paho.queued.clear()  # the socket caught up
+    assert publisher.offer(sample) == 0
+    assert publisher.behind == 0 and len(paho.sock.sent) == 1
+
+
+def test_an_aiomqtt_without_paho_is_a_swing_sensor_error():
+    from swing_sensor.errors import SwingSensorError
+    from swing_sensor.publisher import SamplePublisher
+
+    with pytest.raises(SwingSensorError, match="unsupported aiomqtt"):
+        SamplePublisher(object(), "t")  # type: ignore[arg-type]

@@ -1,7 +1,9 @@
 """Fakes for tests and benchmarks: a PX4-like autopilot, a ground station, a router process.
 
 All of them talk UDP on 127.0.0.1 with ports chosen by the kernel, run their
-I/O on daemon threads, and are context managers that clean up on exit.
+I/O on daemon threads, and are context managers that clean up on exit. The
+router process is a :class:`twinlift.procs.ChildProcess`, like every daemon
+TwinLift starts.
 """
 
 from __future__ import annotations
@@ -9,23 +11,22 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import selectors
+import re
 import signal
 import socket
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
-from onboard import px4
+from onboard.cli import READY
 from onboard.framing import MavFramer
+from twinlift.procs import ChildProcess
+from twinlift.px4 import BASE_MODE_CUSTOM_ARMED, FlightMode, MainMode, encode_custom_mode
 
 LOOPBACK = "127.0.0.1"
 
@@ -187,7 +188,7 @@ class FakeAutopilot(MavSocket):
         self,
         router_port: int,
         sysid: int = 1,
-        mode: int = px4.custom_mode(px4.MAIN_AUTO, px4.SUB_AUTO_LOITER),
+        mode: int = FlightMode.HOLD.custom_mode,
         heartbeat_s: float = 0.05,
     ) -> None:
         super().__init__(sysid, 1, (LOOPBACK, router_port))
@@ -240,7 +241,7 @@ class FakeAutopilot(MavSocket):
             self.mode_commands.append(r)
             ok = self.accept_mode_changes
             if ok:
-                self.mode = px4.custom_mode(int(msg.param2), int(msg.param3))
+                self.mode = encode_custom_mode(int(msg.param2) & 0xFF, int(msg.param3) & 0xFF)
             hdr = msg.get_header()
             self.send(
                 mavlink.MAVLink_command_ack_message(
@@ -318,10 +319,8 @@ class FakeGroundStation(MavSocket):
                 1,
                 mavlink.MAV_CMD_DO_SET_MODE,
                 0,
-                float(
-                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-                ),
-                float(px4.MAIN_OFFBOARD),
+                float(BASE_MODE_CUSTOM_ARMED),
+                float(MainMode.OFFBOARD),
                 0.0,
                 0.0,
                 0.0,
@@ -366,11 +365,15 @@ class FakeGroundStation(MavSocket):
             self._stop.wait(max(0.0, min(next_sp, next_hb) - time.monotonic()))
 
 
-class RouterProcess:
+_READY_LINE = re.compile(rf"^{re.escape(READY)} (?P<fields>.*)$")
+
+
+class RouterProcess(ChildProcess):
     """``python -m onboard.cli router ...`` as a child process.
 
-    Waits for the ready line, parses the bound addresses, and on exit sends
-    SIGTERM (then SIGKILL) so no process outlives a failed test.
+    Entering waits for the ready line and parses the bound addresses; leaving
+    stops it (SIGTERM to its process group, then SIGKILL), so no router outlives
+    a failed test. Its stdout and stderr are kept (:meth:`log`).
 
     Parameters
     ----------
@@ -381,15 +384,14 @@ class RouterProcess:
     """
 
     def __init__(self, args: Sequence[str], ready_timeout: float = 20.0) -> None:
-        self.args = list(args)
+        super().__init__(
+            "onboard router",
+            [sys.executable, "-m", "onboard.cli", "router", *args],
+            keep_lines=20_000,
+        )
         self.ready_timeout = ready_timeout
-        self.proc: subprocess.Popen[str] | None = None
         self.fc_address = ""
         self.gcs_addresses: list[str] = []
-        # Closed in __exit__ (the child writes to it for its whole life).
-        self._stderr = tempfile.NamedTemporaryFile(  # noqa: SIM115
-            prefix="onboard-", suffix=".log", delete=False
-        )
 
     @property
     def fc_port(self) -> int:
@@ -397,66 +399,25 @@ class RouterProcess:
         return int(self.fc_address.rsplit(":", 1)[1])
 
     def __enter__(self) -> RouterProcess:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "onboard.cli", "router", *self.args],
-            stdout=subprocess.PIPE,
-            stderr=self._stderr,
-            text=True,
-            env=env,
-        )
+        self.start()
         try:
-            line = self._read_ready()
+            ready = self.wait_line(_READY_LINE, self.ready_timeout)
         except BaseException:
             self.stop()
             raise
-        fields = dict(part.split("=", 1) for part in line.split()[2:])
+        fields = dict(part.split("=", 1) for part in ready["fields"].split())
         self.fc_address = fields["fc"]
         self.gcs_addresses = fields["gcs"].split(",")
         return self
 
-    def _read_ready(self) -> str:
-        assert self.proc is not None and self.proc.stdout is not None
-        deadline = time.monotonic() + self.ready_timeout
-        with selectors.DefaultSelector() as sel:
-            sel.register(self.proc.stdout, selectors.EVENT_READ)
-            while time.monotonic() < deadline:
-                if not sel.select(timeout=0.1):
-                    if self.proc.poll() is not None:
-                        break
-                    continue
-                line = self.proc.stdout.readline()
-                if not line:
-                    break
-                if line.startswith("onboard: ready"):
-                    return line.strip()
-        raise RuntimeError(f"router did not get ready; stderr:\n{self.log()}")
-
     def log(self) -> str:
-        """The child's stderr so far."""
-        return Path(self._stderr.name).read_text(errors="replace")
+        """What the child printed so far (stdout and stderr)."""
+        return "\n".join(self.output())
 
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int:
-        """Signal the child and wait for it; return its exit code."""
-        proc = self.proc
-        if proc is None:
-            return 0
-        if proc.poll() is None:
-            proc.send_signal(sig)
-            try:
-                proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-        if proc.stdout:
-            proc.stdout.close()
-        return proc.returncode
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-        self._stderr.close()
-        with contextlib.suppress(OSError):
-            os.unlink(self._stderr.name)
+    def stop(self, timeout_s: float = 10.0, sig: int = signal.SIGTERM) -> int | None:
+        """Send ``sig`` (SIGKILL after ``timeout_s``) and wait; its exit code."""
+        self.stop_signal = sig
+        return super().stop(timeout_s)
 
 
 @contextlib.contextmanager
