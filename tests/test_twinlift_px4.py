@@ -36,6 +36,8 @@ def test_the_numbers_are_px4s() -> None:
         ("MISSION", 4),
         ("RTL", 5),
         ("LAND", 6),
+        ("RTGS", 7),
+        ("FOLLOW_TARGET", 8),
     ]
     assert FlightMode.OFFBOARD.custom_mode == 6 << 16 == 0x0006_0000
     assert FlightMode.HOLD.custom_mode == 4 << 16 | 3 << 24 == 0x0304_0000

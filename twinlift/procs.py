@@ -9,6 +9,11 @@ supervisor dies without tearing it down (Linux ``PR_SET_PDEATHSIG``).
 
 ``groundstation sim`` (the emulated-stack supervisor), the tests and the benchmarks
 all start TwinLift's daemons through it.
+
+Note on ``die_with_parent``: Linux sends the signal when the *thread* that
+forked the child ends, not only the process. Start long-lived children from a
+thread that lives as long as they should (the main thread, or a worker that
+stays until the children are stopped).
 """
 
 from __future__ import annotations
@@ -252,13 +257,14 @@ class ChildProcess:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(self.proc.pid, sig)
 
-    def stop(self, timeout_s: float = 5.0) -> int | None:
-        """:attr:`stop_signal` to its process group, SIGKILL after ``timeout_s``; its exit code."""
+    def stop(self, timeout_s: float = 5.0, sig: int | None = None) -> int | None:
+        """``sig`` (default :attr:`stop_signal`) to its process group, SIGKILL after
+        ``timeout_s``; its exit code."""
         self.stopping = True
         if self.proc is None:
             return None
         if self.proc.poll() is None:
-            self.signal(self.stop_signal)
+            self.signal(self.stop_signal if sig is None else sig)
             try:
                 self.proc.wait(timeout_s)
             except subprocess.TimeoutExpired:

@@ -53,6 +53,8 @@ class AutoSubMode(IntEnum):
     MISSION = 4
     RTL = 5
     LAND = 6
+    RTGS = 7
+    FOLLOW_TARGET = 8
 
 
 def encode_custom_mode(main: int, sub: int = 0) -> int:
@@ -109,6 +111,7 @@ class FlightMode(Enum):
     MISSION = (MainMode.AUTO, AutoSubMode.MISSION)
     RETURN_TO_LAUNCH = (MainMode.AUTO, AutoSubMode.RTL)
     LAND = (MainMode.AUTO, AutoSubMode.LAND)
+    FOLLOW_ME = (MainMode.AUTO, AutoSubMode.FOLLOW_TARGET)
 
     @property
     def main(self) -> int:

@@ -416,8 +416,7 @@ class RouterProcess(ChildProcess):
 
     def stop(self, timeout_s: float = 10.0, sig: int = signal.SIGTERM) -> int | None:
         """Send ``sig`` (SIGKILL after ``timeout_s``) and wait; its exit code."""
-        self.stop_signal = sig
-        return super().stop(timeout_s)
+        return super().stop(timeout_s, sig)
 
 
 @contextlib.contextmanager
