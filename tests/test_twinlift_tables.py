@@ -98,7 +98,7 @@ def test_files_that_cannot_be_read_or_are_not_toml_or_not_utf8(tmp_path):
         read_toml(bad, error=MyError)
     latin = tmp_path / "latin.toml"
     latin.write_bytes(b'# ok\nname = "caf\xe9"\n')
-    with raises(r"latin\.toml: not UTF-8 text \(byte 15, line 2\)"):
+    with raises(r"latin\.toml: not UTF-8 text \(byte 16, line 2\)"):
         read_toml(latin, error=MyError)
 
 
