@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.flightlog.recorder import iter_messages, read_log
+from groundstation.flightlog.reader import iter_messages, read_log
 from groundstation.missions import load_mission
-from sim_bridge.stack import dump_toml, fly_emulated
+from sim_bridge.stack import fly_emulated
+from twinlift.tables import dump_toml
 
 
 def hold_mission(name: str, rate_hz: float, duration_s: float, workdir: Path):

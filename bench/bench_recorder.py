@@ -35,7 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation.flightlog.recorder import FlightRecorder, read_log  # noqa: E402
+from groundstation.flightlog.reader import read_log  # noqa: E402
+from groundstation.flightlog.recorder import FlightRecorder  # noqa: E402
 
 
 def tick_messages(k: int, rng: np.random.Generator) -> list[tuple[str, dict]]:

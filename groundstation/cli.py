@@ -18,11 +18,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("sim_bridge.simulate", "fly a mission offline against the physics world"),
     "sim": ("sim_bridge.stack", "fly a mission on the emulated stack (broker, emulator, sensor)"),
     "fly": (
-        "groundstation.flight.runner",
+        "groundstation.flight.fly_cli",
         "fly real or emulated vehicles at the mission's addresses",
     ),
-    "replay": ("groundstation.flightlog.replay", "Table I and plots from a flight log (MCAP)"),
-    "missions": ("groundstation.missions", "list the built-in missions or print one"),
+    "replay": ("groundstation.flightlog.replay_cli", "Table I and plots from a flight log (MCAP)"),
+    "missions": ("groundstation.missions.mission", "list the built-in missions or print one"),
 }
 
 

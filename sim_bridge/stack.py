@@ -11,7 +11,7 @@ sequence on fresh stacks) the supervisor starts, on loopback and free ports:
 4. ``swing-sensor calibrate`` with the cargo at rest, then ``swing-sensor run``
    on the emulated IMU's pseudo-terminal;
 
-then flies the mission in this process (:mod:`groundstation.flight.runner`) and
+then flies the mission in this process (:class:`groundstation.flight.runner.MissionRunner`) and
 tears everything down -- also on Ctrl-C, SIGTERM or when a child dies
 (each child in its own process group: SIGTERM, then SIGKILL after a
 deadline; children also get SIGTERM if this process dies, via PDEATHSIG).
@@ -31,14 +31,20 @@ import signal
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sim_bridge.errors import SimBridgeError
 from twinlift.errors import TwinLiftError
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
+
+if TYPE_CHECKING:
+    from groundstation.core.metrics import TableOne
+    from groundstation.flight.runner import FlightResult, MissionRunner
+    from groundstation.missions import Mission
+    from swing_sensor.broker import Broker
 
 __all__ = [
     "SimError",
@@ -86,7 +92,7 @@ class EmulatedStack:
 
     def __init__(
         self,
-        mission: Any,
+        mission: Mission,
         workdir: Path,
         *,
         routers: bool = True,
@@ -101,7 +107,7 @@ class EmulatedStack:
         self.calibrate_s = calibrate_s
         self.start_timeout_s = start_timeout_s
         self.children: list[ChildProcess] = []
-        self.broker: Any = None
+        self.broker: Broker | None = None
         self.mission_path: Path | None = None
         self.imu_pty: str | None = None
 
@@ -115,7 +121,7 @@ class EmulatedStack:
         from swing_sensor.broker import Broker
 
         self.workdir.mkdir(parents=True, exist_ok=True)
-        self.broker = Broker().start()
+        broker = self.broker = Broker().start()
         gs_ports = [free_udp_port(), free_udp_port()]
         truth_port = free_udp_port()
         fc_ports = list(gs_ports)
@@ -144,7 +150,7 @@ class EmulatedStack:
             {
                 "links": {
                     "vehicles": [f"udpin://127.0.0.1:{p}" for p in gs_ports],
-                    "mqtt": self.broker.url,
+                    "mqtt": broker.url,
                     "truth": f"udp://127.0.0.1:{truth_port}",
                 },
                 "emulator": {
@@ -199,7 +205,7 @@ class EmulatedStack:
                 "--port",
                 self.imu_pty,
                 "--broker",
-                self.broker.url,
+                broker.url,
             ],
             essential=False,
         )
@@ -210,6 +216,7 @@ class EmulatedStack:
         return [c for c in self.children if not c.stopping and c.returncode is not None]
 
     def child(self, name: str) -> ChildProcess:
+        """The child called ``name``."""
         return next(c for c in self.children if c.name == name)
 
     def stop(self) -> None:
@@ -217,8 +224,7 @@ class EmulatedStack:
         for c in reversed(self.children):
             c.stop()
         if self.broker is not None:
-            close = getattr(self.broker, "close", None) or self.broker.stop
-            close()
+            self.broker.close()
 
     def __enter__(self) -> EmulatedStack:
         try:
@@ -243,7 +249,7 @@ def _have_module(name: str) -> bool:
 # --------------------------------------------------------------------------- one flight
 
 
-async def _watch_children(stack: EmulatedStack, runner: Any) -> None:
+async def _watch_children(stack: EmulatedStack, runner: MissionRunner) -> None:
     reported: set[str] = set()
     while True:
         for c in stack.dead():
@@ -252,35 +258,36 @@ async def _watch_children(stack: EmulatedStack, runner: Any) -> None:
             reported.add(c.name)
             msg = f"{c.name} (pid {c.pid}) exited with {c.returncode}"
             print(f"groundstation sim: {msg}\n{c.tail(5)}", file=sys.stderr)
-            runner._event("fault", reason=msg)
+            runner.note_fault(msg)
             if c.essential:
                 runner.request_stop(msg)
         await asyncio.sleep(0.1)
 
 
 async def fly_emulated(
-    mission: Any,
+    mission: Mission,
     controller: str,
     *,
     log_dir: str | Path,
     view: bool,
     routers: bool = True,
     mirror_base_port: int | None = None,
-    on_runner: Any = None,
+    on_runner: Callable[[MissionRunner, EmulatedStack], None] | None = None,
     realtime_priority: int | None = None,
-) -> Any:
+) -> FlightResult:
     """Start the stack, fly ``mission`` with ``controller``, tear down; returns the FlightResult.
 
     ``on_runner(runner, stack)`` is called once the runner exists (benchmarks, tests).
     """
     from groundstation.flight.config import FlightConfig
-    from groundstation.flight.runner import MissionRunner, with_realtime
+    from groundstation.flight.fly_cli import with_realtime
+    from groundstation.flight.runner import MissionRunner
     from groundstation.missions import load_mission
 
     with tempfile.TemporaryDirectory(prefix="twinlift-sim-") as tmp:
         loop = asyncio.get_running_loop()
         stop_reason: list[str] = []
-        runner_box: list[Any] = []
+        runner_box: list[MissionRunner] = []
 
         def on_signal(sig: signal.Signals) -> None:
             stop_reason.append(f"operator stop ({sig.name})")
@@ -298,6 +305,7 @@ async def fly_emulated(
                 await asyncio.to_thread(stack.start)
                 if stop_reason:
                     raise SimError(stop_reason[0])
+                assert stack.mission_path is not None and stack.broker is not None  # started
                 derived = load_mission(stack.mission_path)
                 pids = ", ".join(f"{c.name} {c.pid}" for c in stack.children)
                 print(
@@ -309,7 +317,9 @@ async def fly_emulated(
                 runner = MissionRunner(
                     derived,
                     controller,
-                    config=with_realtime(FlightConfig.from_raw(derived.raw), realtime_priority),
+                    config=with_realtime(
+                        FlightConfig.from_raw(derived.raw, derived.source), realtime_priority
+                    ),
                     log_dir=log_dir,
                     view=view,
                 )
@@ -335,7 +345,7 @@ async def fly_emulated(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation sim``."""
-    from groundstation.flight.runner import add_realtime_argument
+    from groundstation.flight.fly_cli import add_realtime_argument
 
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
     parser.add_argument("--controller", choices=("adaptive", "pid", "both"), default="adaptive")
@@ -359,17 +369,17 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.core.metrics import format_table
     from groundstation.errors import MissionError
     from groundstation.flight.config import FlightConfig, FlightConfigError
-    from groundstation.flight.runner import print_result, result_doc, table_from_log, with_realtime
+    from groundstation.flight.fly_cli import print_result, result_doc, table_from_log, with_realtime
     from groundstation.missions import load_mission
 
     try:
         mission = load_mission(args.mission)
-        with_realtime(FlightConfig.from_raw(mission.raw), args.realtime_priority)
+        with_realtime(FlightConfig.from_raw(mission.raw, mission.source), args.realtime_priority)
     except (MissionError, FlightConfigError) as e:
         print(f"groundstation sim: {e}", file=sys.stderr)
         return 2
     controllers = ["adaptive", "pid"] if args.controller == "both" else [args.controller]
-    results = []
+    results: list[FlightResult] = []
     for name in controllers:
         try:
             result = asyncio.run(
@@ -389,13 +399,13 @@ def run(args: argparse.Namespace) -> int:
         results.append(result)
         if not args.json:
             print_result(result)
-        if result.outcome != "completed" and "operator stop" in result.reason:
+        if not result.ok and "operator stop" in result.reason:
             break
     if args.json:
         docs = [result_doc(r) for r in results]
         print(json.dumps(docs if len(docs) > 1 else docs[0], indent=2))
     elif len(results) > 1:
-        rows = {}
+        rows: dict[str, TableOne] = {}
         for r in results:
             if r.log_path is not None:
                 with contextlib.suppress(TwinLiftError, OSError, KeyError, ValueError):

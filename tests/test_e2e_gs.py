@@ -32,10 +32,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from groundstation.flightlog.recorder import channel_rates, iter_messages, read_log  # noqa: E402
+from groundstation.flightlog.reader import channel_rates, iter_messages, read_log  # noqa: E402
 from groundstation.flightlog.schema import expected_rates  # noqa: E402
 from groundstation.missions import load_mission  # noqa: E402
-from sim_bridge.stack import dump_toml  # noqa: E402
+from twinlift.tables import dump_toml  # noqa: E402
 
 VENV_BIN = Path(sys.executable).parent
 OFFBOARD_MAIN = 6

@@ -7,28 +7,26 @@ import json
 import math
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
 from groundstation.core.controllers.base import ControlOutput
 from groundstation.core.setpoint import SetpointLimits, ThrustModel
-from groundstation.flight.config import LimitsConfig, PolicyConfig
-from groundstation.flight.loop import (
-    ControlLoop,
+from groundstation.flight.config import LimitsConfig, PolicyAction, PolicyConfig
+from groundstation.flight.judgement import PolicyTracker, check_limits, judge_inputs
+from groundstation.flight.loop import ControlLoop
+from groundstation.flight.schedule import (
     DeadlineSchedule,
-    PolicyTracker,
     TickTiming,
     aligned_start,
     arrival_phase,
-    check_limits,
-    judge_inputs,
     sleep_until,
 )
 from groundstation.flight.swing_link import SwingReading
 from groundstation.flight.vehicle_link import AttitudeSample, StateSample
-from groundstation.flightlog.recorder import encode_message
+from groundstation.flightlog.encoding import encode_message
 from swing_sensor.payload import SwingSample
 
 pytestmark = pytest.mark.timeout(60)
@@ -129,6 +127,7 @@ def test_policy_waits_for_grace_then_most_severe_wins():
         limit_reasons=["max swing"],
     )
     assert (d.action, d.reason) == ("abort", "max swing")
+    assert d.action is PolicyAction.ABORT  # an enum that reads as the same word
 
 
 def test_stall_is_measured_from_the_deadline_pending_before_the_skip():
@@ -171,6 +170,7 @@ def test_stale_inputs_after_a_stall_do_not_fly_for_another_grace():
 class FakeVehicle:
     state: StateSample | None
     attitude: AttitudeSample | None
+    arrivals: list[float] = field(default_factory=list)
 
     def __post_init__(self):
         self.sent: list[tuple[np.ndarray, float]] = []
@@ -184,6 +184,7 @@ class FakeVehicle:
 class FakeSwing:
     latest: SwingReading | None
     latest_ok: SwingReading | None
+    arrivals: list[float] = field(default_factory=list)
 
 
 class HoverController:
@@ -341,11 +342,11 @@ def test_loop_follows_the_inputs_phase_in_small_steps():
     for x in v:
         x.arrivals = arrivals
     loop.swing.arrivals = []
-    err = loop._phase_error(s)
+    err = loop.phase_error(s)
     assert 0.0042 < err < 0.0046
     # Already aligned: inside the dead band, nothing to do.
     s.shift(err)
-    assert loop._phase_error(s) == 0.0
+    assert loop.phase_error(s) == 0.0
     assert s.next_deadline == pytest.approx(50.0 + 5 * period + err)
 
 

@@ -55,7 +55,7 @@ def test_values_are_read():
             "limits.max_tilt_deg",
             "by at least 5",
         ),
-        ({"limits": {"swing_max_age_s": -1}}, "limits.swing_max_age_s", "> 0"),
+        ({"limits": {"swing_max_age_s": -1}}, "limits.swing_max_age_s", "must be positive"),
         ({"limits": {"geofence_min": [0, 0]}}, "limits.geofence_min", "3 numbers"),
         (
             {"limits": {"geofence_min": [5, 0, 0], "geofence_max": [1, 1, 1]}},
@@ -87,3 +87,28 @@ def test_parse_host_port():
     assert parse_host_port("mqtt://127.0.0.1:1883") == ("127.0.0.1", 1883)
     with pytest.raises(FlightConfigError, match="k: must end in HOST:PORT"):
         parse_host_port("udp://127.0.0.1:99999", "k")
+
+
+def test_errors_share_twinlifts_wording_and_name_the_file():
+    from twinlift.errors import ConfigError
+
+    with pytest.raises(FlightConfigError) as info:
+        FlightConfig.from_raw({"flight": {"takeof": "offboard"}}, "my.toml")
+    assert str(info.value) == "my.toml: flight.takeof: unknown key (did you mean 'takeoff'?)"
+    assert isinstance(info.value, ConfigError) and info.value.source == "my.toml"
+    with pytest.raises(FlightConfigError, match=r"^my.toml: links.mqtt: must end in HOST:PORT"):
+        FlightConfig.from_raw({"links": {"mqtt": "mqtt://x"}}, "my.toml")
+    with pytest.raises(FlightConfigError, match="policy.abort_action: must be one of land, hold"):
+        FlightConfig.from_raw({"policy": {"abort_action": "lnd"}})
+
+
+def test_actions_are_enums_that_read_as_the_same_words():
+    from groundstation.flight.config import AbortAction, PolicyAction, PolicyConfig, TakeoffMode
+
+    c = FlightConfig.from_raw({"policy": {"stale_swing": "abort"}})
+    assert c.policy.stale_swing is PolicyAction.ABORT and c.policy.stale_swing == "abort"
+    assert c.policy.abort_action is AbortAction.LAND and c.flight.takeoff is TakeoffMode.AUTOPILOT
+    # Built in code from plain words, they become the enums too; a wrong word is refused.
+    assert PolicyConfig(limit="hover").limit is PolicyAction.HOVER
+    with pytest.raises(ValueError):
+        PolicyConfig(limit="panic")

@@ -1,16 +1,21 @@
-"""The mission runner's phases and preflight against fake vehicles (no MAVLink, no processes).
+"""The flight's parts against fake links (no MAVLink, no processes): preflight, phases, log, wiring.
 
-The fakes track any target the runner gives the loop perfectly (a fake loop moves
-each vehicle to its target), so what is tested is the runner's sequencing:
-which targets it commands, in which phases, and what preflight refuses.
+Each part is driven through its public seam: :class:`Preflight` over fake vehicles,
+:class:`PhaseSequencer` with a fake loop (``make_loop``) that moves each vehicle
+onto the target it is given, so what is tested is the sequencing (which targets,
+in which phases, what preflight refuses); :class:`LogPump` over recording sinks;
+and :class:`MissionRunner` whole, with fake links (``links=``) and a real log.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import socket
 import time
+from collections import deque
+from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
@@ -18,13 +23,32 @@ import pytest
 
 from groundstation.core.setpoint import ThrustModel
 from groundstation.flight.config import FlightConfig, FlightSettings, LinksConfig
+from groundstation.flight.errors import PreflightError
+from groundstation.flight.logpump import LogPump
+from groundstation.flight.phases import FlightState, Outcome, Phase
+from groundstation.flight.preflight import CheckStatus, Preflight, PreflightReport
 from groundstation.flight.runner import MissionRunner
-from groundstation.flight.vehicle_link import AttitudeSample, StateSample, VehicleStatus
+from groundstation.flight.sequencer import PhaseSequencer
+from groundstation.flight.swing_link import SwingReading
+from groundstation.flight.vehicle_link import (
+    AttitudeSample,
+    LandedState,
+    StateSample,
+    StatusEvent,
+    VehicleStatus,
+)
+from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.reader import read_log
+from groundstation.flightlog.recorder import FlightRecorder
+from groundstation.flightlog.sink import LogClock
 from groundstation.missions import load_mission
+from swing_sensor.payload import SwingSample
+from twinlift.px4 import FlightMode
 
 pytestmark = pytest.mark.timeout(60)
 
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+PARAMS = {"MPC_THR_HOVER": 0.5, "THR_MDL_FAC": 0.3, "COM_OF_LOSS_T": 0.5}
 
 
 class FakeVehicle:
@@ -33,7 +57,10 @@ class FakeVehicle:
     def __init__(self, index: int, position, *, landed: str, params: dict[str, float]) -> None:
         self.index = index
         self.status = VehicleStatus(
-            connected=True, health_ok=True, landed_state=landed, flight_mode="HOLD"
+            connected=True,
+            health_ok=True,
+            landed_state=LandedState(landed),
+            flight_mode=FlightMode.HOLD,
         )
         self.position = np.asarray(position, float)
         self.params = params
@@ -41,6 +68,11 @@ class FakeVehicle:
         self.origin_alt_m = 0.0
         self.takeoff_shortfall_m = 0.12  # the autopilot stops a little short of the target
         self.takeoff_offset = np.array([0.1, 0.0, 0.0])  # and drifts a little
+        self.sent: list[tuple[np.ndarray, float]] = []
+        self.arrivals: deque[float] = deque()
+        self.state_history: deque[StateSample] = deque()
+        self.attitude_history: deque[AttitudeSample] = deque()
+        self.status_events: deque[StatusEvent] = deque()
 
     @property
     def state(self) -> StateSample:
@@ -49,6 +81,10 @@ class FakeVehicle:
     @property
     def attitude(self) -> AttitudeSample:
         return AttitudeSample(LEVEL, time.monotonic())
+
+    def send_attitude_target(self, q, thrust) -> float:
+        self.sent.append((np.asarray(q), thrust))
+        return time.monotonic()
 
     async def arm(self) -> None:
         self.status.armed = True
@@ -61,61 +97,96 @@ class FakeVehicle:
         z = altitude_amsl_m - self.origin_alt_m - self.takeoff_shortfall_m
         self.position = self.position + self.takeoff_offset
         self.position[2] = z
-        self.status.landed_state = "IN_AIR"
+        self.status.landed_state = LandedState.IN_AIR
 
-    async def set_mode(self, mode: str) -> None:
+    async def set_mode(self, mode: FlightMode) -> None:
         self.status.flight_mode = mode
 
     async def land(self) -> None:
-        self.status.flight_mode = "LAND"
-        self.status.landed_state = "ON_GROUND"
+        self.status.flight_mode = FlightMode.LAND
+        self.status.landed_state = LandedState.ON_GROUND
 
     async def hold(self) -> None:
-        self.status.flight_mode = "HOLD"
+        self.status.flight_mode = FlightMode.HOLD
 
     async def get_param(self, name: str) -> float:
         return self.params[name]
 
 
 class FakeSwing:
+    """A calibrated swing sensor whose newest sample is always fresh (cargo at rest)."""
+
     calibrated = True
-    latest = latest_ok = None
+    disconnects = reconnects = bad_payloads = 0
+
+    def __init__(self) -> None:
+        self.quality_counts: dict[str, int] = {"ok": 1}
+        self.arrivals: deque[float] = deque()
+        self.history: deque[SwingReading] = deque()
+        self.events: deque = deque()
+
+    @property
+    def latest(self) -> SwingReading:
+        sample = SwingSample(t=time.time(), seq=1, swing_angle=0.0, swing_rate=0.0, quality="ok")
+        return SwingReading(sample, time.monotonic())
+
+    latest_ok = latest
 
     async def wait_live(self, timeout_s: float) -> None:
         return None
 
 
 class FakeLoop:
-    """Stands in for ControlLoop: records targets and moves the vehicles onto them."""
+    """Stands in for ControlLoop: records targets (with the phase) and moves the vehicles there."""
 
     def __init__(self, vehicles: list[FakeVehicle]) -> None:
         self.vehicles = vehicles
         self.targets: list[tuple[float, np.ndarray, np.ndarray, str]] = []
         self.phase = "idle"
         self.enforce_limits = True
-        self.controller = type("C", (), {"reset": lambda self: None})()
-        self.target = None
+        self.restarts = 0
 
     def set_target(self, xi1, xi2) -> None:
         xi1, xi2 = np.asarray(xi1, float), np.asarray(xi2, float)
-        self.target = (xi1, xi2)
         self.targets.append((time.monotonic(), xi1, xi2, self.phase))
         self.vehicles[0].position, self.vehicles[1].position = xi1.copy(), xi2.copy()
 
-    def restart_clock(self, t_mono=None) -> None:
-        self.t_mission0 = time.monotonic() if t_mono is None else t_mono
+    def restart(self, t_mono=None) -> float:
+        self.restarts += 1
+        return time.monotonic() if t_mono is None else t_mono
+
+    async def run(self, *, until=None, duration_s=None):
+        while until is None or not until(None):
+            await asyncio.sleep(0.005)
+        return None
 
 
-PARAMS = {"MPC_THR_HOVER": 0.5, "THR_MDL_FAC": 0.3, "COM_OF_LOSS_T": 0.5}
+class Events:
+    """An event log that keeps every event (``event(kind, **fields)``)."""
+
+    def __init__(self, state: FlightState | None = None) -> None:
+        self.state = state
+        self.events: list[dict[str, Any]] = []
+
+    def event(self, kind: str, **fields: Any) -> None:
+        if self.state is not None:
+            fields.setdefault("phase", self.state.phase)
+        self.events.append({"event": kind, **fields})
+
+    def of(self, kind: str) -> list[dict[str, Any]]:
+        return [e for e in self.events if e["event"] == kind]
 
 
-def _runner(*, on_ground: bool, takeoff: str = "autopilot", params=None, landed=None, **fl):
+def _mission(*, on_ground: bool):
     m = load_mission("indoor")
-    m = dataclasses.replace(
+    return dataclasses.replace(
         m, duration_s=0.1, start=dataclasses.replace(m.start, on_ground=on_ground)
     )
+
+
+def _config(**fl) -> FlightConfig:
     settings = dict(
-        takeoff=takeoff,
+        takeoff="autopilot",
         hover_s=0.0,
         land=True,
         offboard_warmup_s=0.05,
@@ -124,38 +195,40 @@ def _runner(*, on_ground: bool, takeoff: str = "autopilot", params=None, landed=
         preflight_timeout_s=2.0,
     )
     settings.update(fl)
-    config = FlightConfig(links=LinksConfig(truth=""), flight=FlightSettings(**settings))
-    runner = MissionRunner(m, "pid", config=config, log_dir=None, view=False)
+    return FlightConfig(links=LinksConfig(truth=""), flight=FlightSettings(**settings))
+
+
+def _vehicles(m, *, on_ground: bool, params=None, landed=None, offset=(0.5, 0.0, 0.0)):
     x1, x2 = np.asarray(m.start.xi1, float), np.asarray(m.start.xi2, float)
     if on_ground:
         starts = [x1 * [1, 1, 0], x2 * [1, 1, 0]]
         state = "ON_GROUND"
     else:
-        # In hover, half a metre off the start formation.
-        starts = [x1 + [0.5, 0, 0], x2 + [0.5, 0, 0]]
+        # In hover, off the start formation by ``offset``.
+        starts = [x1 + offset, x2 + offset]
         state = "IN_AIR"
     landed = landed or (state, state)
-    runner.vehicles = [
+    return [
         FakeVehicle(i, starts[i], landed=landed[i], params=dict(params or PARAMS)) for i in (0, 1)
     ]
-    runner.swing = FakeSwing()
-    fake = FakeLoop(runner.vehicles)
 
-    def start_loop(xi1_d, xi2_d) -> None:
-        runner.loop = fake
-        fake.phase = runner.phase
-        fake.set_target(xi1_d, xi2_d)
-        runner._stop_loop = False
 
-        async def spin():
-            while not runner._stop_loop:
-                fake.phase = runner.phase
-                await asyncio.sleep(0.005)
+def _flight(*, on_ground: bool, params=None, landed=None, **fl):
+    """Preflight and sequencer of one flight over fakes; the fake loop moves the vehicles."""
+    m = _mission(on_ground=on_ground)
+    config = _config(**fl)
+    vehicles = _vehicles(m, on_ground=on_ground, params=params, landed=landed)
+    state = FlightState()
+    events = Events(state)
+    fake = FakeLoop(vehicles)
+    pre = Preflight(m, config.flight, vehicles, FakeSwing(), events, lambda: state.stop_requested)
+    seq = PhaseSequencer(m, config, vehicles, events, state, lambda _report: fake)
+    return pre, seq, fake, state, events, vehicles, (m.start.xi1, m.start.xi2)
 
-        runner._loop_task = asyncio.create_task(spin())
 
-    runner._start_loop = start_loop
-    return runner, fake, (x1, x2)
+async def _fly(pre: Preflight, seq: PhaseSequencer) -> None:
+    seq.enter(Phase.PREFLIGHT)
+    await seq.fly(await pre.run())
 
 
 def _max_step(fake: FakeLoop, phase: str) -> float:
@@ -163,17 +236,15 @@ def _max_step(fake: FakeLoop, phase: str) -> float:
     return max(float(np.max(np.abs(q - p))) for p, q in zip(pts, pts[1:], strict=False))
 
 
+# ------------------------------------------------------------------------------ phases
+
+
 def test_autopilot_takeoff_then_ramps_to_the_start_formation():
-    runner, fake, (x1, x2) = _runner(on_ground=True, takeoff="autopilot")
-
-    async def main():
-        await runner._preflight()
-        await runner._fly()
-
-    asyncio.run(asyncio.wait_for(main(), 20))
-    assert runner.phases[:5] == ["preflight", "arm", "takeoff", "offboard", "transport"]
+    pre, seq, fake, state, _, vehicles, (x1, x2) = _flight(on_ground=True, takeoff="autopilot")
+    asyncio.run(asyncio.wait_for(_fly(pre, seq), 20))
+    assert state.phases[:5] == ["preflight", "arm", "takeoff", "offboard", "transport"]
     # NAV_TAKEOFF to the formation's altitude (AMSL = z + origin 0).
-    assert [v.takeoffs for v in runner.vehicles] == [[pytest.approx(x1[2])], [pytest.approx(x2[2])]]
+    assert [v.takeoffs for v in vehicles] == [[pytest.approx(x1[2])], [pytest.approx(x2[2])]]
     offboard = [(a, b) for _, a, b, ph in fake.targets if ph == "offboard"]
     # Held where the takeoff left them, then ramped onto xi_0 before the transport.
     first = offboard[0]
@@ -181,23 +252,53 @@ def test_autopilot_takeoff_then_ramps_to_the_start_formation():
     np.testing.assert_allclose(first[0][2], x1[2] - 0.12)
     np.testing.assert_allclose(offboard[-1][0], x1)
     np.testing.assert_allclose(offboard[-1][1], x2)
-    assert runner.phases[-2:] == ["land", "disarm"]
+    assert state.phases[-2:] == ["land", "disarm"]
+    assert fake.restarts == 1  # a fresh controller at the transport
+    assert not any(v.status.armed for v in vehicles)
 
 
 def test_hover_start_ramps_instead_of_jumping():
-    runner, fake, (x1, x2) = _runner(on_ground=False, climb_speed_mps=1.0)
-
-    async def main():
-        await runner._preflight()
-        await runner._fly()
-
-    asyncio.run(asyncio.wait_for(main(), 20))
-    assert runner.phases[:3] == ["preflight", "arm", "offboard"]
+    pre, seq, fake, state, events, _, (x1, x2) = _flight(on_ground=False, climb_speed_mps=1.0)
+    asyncio.run(asyncio.wait_for(_fly(pre, seq), 20))
+    assert state.phases[:3] == ["preflight", "arm", "offboard"]
     offboard = [(a, b) for _, a, b, ph in fake.targets if ph == "offboard"]
     np.testing.assert_allclose(offboard[0][0], x1 + [0.5, 0, 0])  # starts where it is
     np.testing.assert_allclose(offboard[-1][0], x1)
     # 0.5 m at 1 m/s in steps of the 50 ms ramp tick: no step much larger than 5 cm.
     assert len(offboard) >= 5 and _max_step(fake, "offboard") < 0.12
+    phases = [e["phase"] for e in events.of("phase")]
+    assert phases == state.phases  # every phase entered is logged, in its own phase
+    assert events.of("phase")[1]["previous_phase"] == "preflight"
+
+
+def test_vehicle_leaving_offboard_ends_the_flight_holding():
+    pre, seq, fake, state, events, vehicles, _ = _flight(on_ground=False, takeoff_timeout_s=5.0)
+
+    async def main():
+        async def failsafe():  # vehicle 2's autopilot takes over once offboard is reached
+            while not all(v.status.in_offboard for v in vehicles):
+                await asyncio.sleep(0.005)
+            await asyncio.sleep(0.05)
+            vehicles[1].status.flight_mode = FlightMode.HOLD
+
+        task = asyncio.create_task(failsafe())
+        from groundstation.flight.sequencer import StopFlight
+
+        with pytest.raises(StopFlight) as stop:
+            await _fly(pre, seq)
+        await task
+        await seq.end_safely(stop.value)
+        return stop.value
+
+    stop = asyncio.run(asyncio.wait_for(main(), 20))
+    assert stop.kind == "hover" and stop.action == "hold"
+    assert stop.reason == "vehicle 2 left OFFBOARD (now HOLD)"
+    assert state.phases[-1] == "hover_hold"
+    assert events.of("policy")[-1]["reason"] == stop.reason
+    assert events.events[-1]["message"] == "HOLD commanded; modes now ['HOLD', 'HOLD']"
+
+
+# ------------------------------------------------------------------------------ preflight
 
 
 @pytest.mark.parametrize(
@@ -209,61 +310,275 @@ def test_hover_start_ramps_instead_of_jumping():
     ],
 )
 def test_preflight_refuses_inconsistent_landed_states(on_ground, landed, words):
-    from groundstation.flight.runner import PreflightError
-
-    runner, _, _ = _runner(on_ground=on_ground, landed=landed)
-    with pytest.raises(PreflightError, match=words):
-        asyncio.run(runner._preflight())
+    pre, *_ = _flight(on_ground=on_ground, landed=landed)
+    with pytest.raises(PreflightError, match=words) as err:
+        asyncio.run(pre.run())
+    report = err.value.report
+    assert report is pre.report and not report.passed
+    failed = report.failure
+    assert failed is not None and failed.key == "start" and words in failed.message
+    assert failed.measured["landed_states"] == list(landed)
+    # Checked before: passed with what they measured; after: not run.
+    assert report.check("vehicle2.health").status is CheckStatus.PASSED
+    assert report.check("telemetry").measured["xi1"] == pytest.approx(
+        list(pre.vehicles[0].position)
+    )
+    assert report.check("cables").status is CheckStatus.NOT_RUN
 
 
 def test_preflight_refuses_slow_offboard_loss_failsafe():
-    from groundstation.flight.runner import PreflightError
-
-    runner, _, _ = _runner(on_ground=False, params={**PARAMS, "COM_OF_LOSS_T": 2.0})
+    pre, *_ = _flight(on_ground=False, params={**PARAMS, "COM_OF_LOSS_T": 2.0})
     with pytest.raises(PreflightError, match="vehicle 1: COM_OF_LOSS_T 2 s"):
-        asyncio.run(runner._preflight())
+        asyncio.run(pre.run())
+    check = pre.report.check("vehicle1.offboard_loss")
+    assert check.status is CheckStatus.FAILED and check.measured == {"COM_OF_LOSS_T": 2.0}
+
+
+def test_preflight_report_lists_every_check_with_what_it_measured():
+    pre, *_, events, _vehicles_, _ = _flight(on_ground=False)
+    report = asyncio.run(pre.run())
+    assert report.passed and report.failure is None
+    statuses = {c.key: c.status for c in report.checks}
+    # PARAMS' hover thrust is not the mission's model: flown, with a warning.
+    assert statuses.pop("vehicle1.thrust_model") is CheckStatus.WARNING
+    assert statuses.pop("vehicle2.thrust_model") is CheckStatus.WARNING
+    assert set(statuses.values()) == {CheckStatus.PASSED}, report.to_json()
+    assert report.on_ground is False
+    cables = report.check("cables").measured
+    assert cables["min_m"] < cables["distance_m"] < cables["max_m"]
+    assert cables["distance_m"] == report.distance_m
+    assert report.params["vehicle2"] == PARAMS
+    doc = report.to_json()
+    assert doc["passed"] and [c["key"] for c in doc["checks"]][:2] == [
+        "vehicle1.health",
+        "vehicle2.health",
+    ]
+    passed = events.events[-1]
+    assert passed["message"] == "preflight passed"
+    assert passed["details"] == {"distance_m": report.distance_m, "params": report.params}
 
 
 def test_thrust_model_from_the_autopilot_replaces_a_wrong_mission_model():
-    events: list[dict[str, Any]] = []
-    runner, _, _ = _runner(on_ground=False, params={**PARAMS, "MPC_THR_HOVER": 0.35})
-    runner._event = lambda event, **f: events.append({"event": event, **f})
-    asyncio.run(runner._preflight())
-    sysp = runner.mission.system
+    pre, *_, events, _v, _ = _flight(on_ground=False, params={**PARAMS, "MPC_THR_HOVER": 0.35})
+    report = asyncio.run(pre.run())
+    sysp = pre.mission.system
     want = ThrustModel.from_hover(0.35, sysp.m1 * sysp.g, 0.3)
-    m1, m2 = runner.thrust_models
+    m1, _m2 = report.flown_models()
     assert m1.max_thrust_n == pytest.approx(want.max_thrust_n)
     # Hover thrust of the vehicle alone at MPC_THR_HOVER, as the emulator defines it.
     assert m1.thrust(0.35) == pytest.approx(sysp.m1 * sysp.g)
-    warnings = [e for e in events if e["event"] == "warning" and "thrust model" in e["message"]]
+    warnings = [e for e in events.of("warning") if "thrust model" in e["message"]]
     assert len(warnings) == 2 and "autopilot" in warnings[0]["details"]
+    assert report.check("vehicle1.thrust_model").status is CheckStatus.WARNING
 
 
 def test_matching_thrust_model_keeps_the_missions():
     sysp = load_mission("indoor").system
     mission_model = load_mission("indoor").setpoint.thrust_models[0]
     hover = mission_model.command(sysp.m1 * sysp.g)
-    runner, _, _ = _runner(
+    pre, *_ = _flight(
         on_ground=False, params={**PARAMS, "MPC_THR_HOVER": hover, "THR_MDL_FAC": 0.3}
     )
-    asyncio.run(runner._preflight())
-    assert runner.thrust_models[0] is runner.mission.setpoint.thrust_models[0]
+    report = asyncio.run(pre.run())
+    assert report.flown_models()[0] is pre.mission.setpoint.thrust_models[0]
 
 
 def test_preflight_wait_ends_on_ctrl_c():
-    from groundstation.flight.runner import PreflightError
-
-    runner, _, _ = _runner(on_ground=False, preflight_timeout_s=30.0)
-    runner.vehicles[1].status.health_ok = False  # would wait the whole 30 s
+    pre, _seq, _fake, state, *_ = _flight(on_ground=False, preflight_timeout_s=30.0)
+    pre.vehicles[1].status.health_ok = False  # would wait the whole 30 s
 
     async def main():
-        asyncio.get_running_loop().call_later(0.2, runner.request_stop, "operator stop (SIGINT)")
+        asyncio.get_running_loop().call_later(0.2, state.request_stop, "operator stop (SIGINT)")
         t0 = time.monotonic()
         with pytest.raises(PreflightError, match="stopped: operator stop"):
-            await runner._preflight()
+            await pre.run()
         return time.monotonic() - t0
 
     assert asyncio.run(main()) < 2.0
+    assert pre.report.failure.key == "vehicle2.health"
+
+
+# ------------------------------------------------------------------------------ the log pump
+
+
+class ListSink:
+    """A sink that keeps what it is given; refuses messages marked bad."""
+
+    def __init__(self) -> None:
+        self.clock = LogClock.start()
+        self.dropped = 0
+        self.error = None
+        self.written: list[tuple[str, int, dict]] = []
+
+    def record(self, topic, log_time_ns, message) -> None:
+        if message.get("bad"):
+            raise TypeError("cannot encode")
+        self.written.append((topic, log_time_ns, dict(message)))
+
+    def event(self, event, log_time_ns=None, **fields) -> None:
+        self.record("/mission/event", log_time_ns, {"event": event, **fields})
+
+    def close(self, reason="normal") -> None:
+        pass
+
+
+def test_log_pump_survives_a_bad_message_and_stamps_receive_times():
+    sink = ListSink()
+    pump = LogPump(sink, phase=lambda: "transport")
+    pump.record("/a", {"x": 1})
+    pump.record("/b", {"bad": True})
+    t = time.monotonic() - 0.5
+    pump.record("/a", {"x": 2}, t_mono=t)
+    pump.event("info", message="hello")
+    assert [(topic, m) for topic, _, m in sink.written] == [
+        ("/a", {"x": 1}),
+        ("/a", {"x": 2}),
+        ("/mission/event", {"event": "info", "message": "hello", "phase": "transport"}),
+    ]
+    assert sink.written[1][1] == sink.clock.log_time_ns(t)  # a sample's receive time
+    assert pump.errors == {"/b": 1} and "cannot encode" in pump.last_error
+    assert pump.health() == {
+        "log_errors": {"/b": 1},
+        "log_last_error": pump.last_error,
+        "log_dropped": 0,
+    }
+
+
+def test_one_queue_and_one_drop_counter_in_front_of_the_writer(tmp_path):
+    # The writer thread only writes once an hour here: its queue, bounded at 5, fills up.
+    with FlightRecorder(tmp_path / "q.mcap", max_queued=5, flush_interval_s=3600) as rec:
+        pump = LogPump(rec)
+        for k in range(8):
+            pump.record("/swing/sample", {"swing_angle": 0.0, "seq": k})
+        assert pump.dropped == rec.dropped == 3 and pump.errors == {}
+        assert pump.health()["log_dropped"] == 3
+    log = read_log(tmp_path / "q.mcap")
+    np.testing.assert_array_equal(log.topic("/swing/sample").field("seq"), np.arange(5))
+    assert log.metadata["twinlift.end"]["dropped"] == "3"
+
+
+def test_log_pump_drains_the_links_with_names_and_pairs_attitudes():
+    m = _mission(on_ground=False)
+    vehicles = _vehicles(m, on_ground=False)
+    swing = FakeSwing()
+    sink = ListSink()
+    pump = LogPump(sink, phase=lambda: "offboard")
+    v = vehicles[0]
+    v.status.flight_mode = FlightMode.OFFBOARD
+    q1, q2 = np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0])
+    v.attitude_history.extend([AttitudeSample(q1, 1.0), AttitudeSample(q2, 2.0)])
+    v.state_history.extend(StateSample(np.full(3, t), np.zeros(3), t) for t in (1.5, 2.5))
+    v.status_events.append(StatusEvent(2.6, "flight_mode", "OFFBOARD"))
+    swing.history.append(swing.latest)
+    pump.attach(vehicles, swing)
+    pump.drain()
+    tel = [m for topic, _, m in sink.written if topic == "/vehicle1/telemetry"]
+    assert [list(m["attitude"]) for m in tel] == [list(q1), list(q2)]
+    assert tel[0]["flight_mode"] == "OFFBOARD" and tel[0]["landed_state"] == "IN_AIR"
+    events = [m for topic, _, m in sink.written if topic == "/mission/event"]
+    assert events == [
+        {
+            "event": "info",
+            "message": "vehicle 1 flight_mode: OFFBOARD",
+            "details": {"flight_mode": "OFFBOARD"},
+            "phase": "offboard",
+        }
+    ]
+    assert [t for t, _, _ in sink.written].count("/swing/sample") == 1
+    assert not v.state_history and not swing.history  # drained
+
+
+def test_dead_drainer_is_restarted_and_reported():
+    sink = ListSink()
+    pump = LogPump(sink)
+
+    async def main():
+        pump.start()
+        pump._task.cancel()  # noqa: SLF001 - what a bug elsewhere could do to the task
+        for _ in range(5):
+            await asyncio.sleep(0)
+        assert pump.running
+        await pump.stop()
+        assert not pump.running
+
+    asyncio.run(main())
+    assert pump.errors["drainer"] == 1
+    faults = [m for _, _, m in sink.written if m.get("event") == "fault"]
+    assert len(faults) == 1 and "log drainer ended (cancelled); restarted" in faults[0]["reason"]
+
+
+# ------------------------------------------------------------------------------ the runner
+
+
+def _fake_links(vehicles, swing):
+    @contextlib.asynccontextmanager
+    async def opener() -> AsyncIterator[tuple[list[FakeVehicle], FakeSwing]]:
+        yield vehicles, swing
+
+    return opener
+
+
+def test_runner_flies_fake_links_and_logs_the_whole_flight(tmp_path):
+    m = dataclasses.replace(_mission(on_ground=False), duration_s=0.3)
+    # Hovering at the start formation: the real control loop flies them (they do not move).
+    vehicles = _vehicles(m, on_ground=False, offset=(0.0, 0.0, 0.0))
+    vehicles[0].state_history.append(StateSample(vehicles[0].position, np.zeros(3), 1.0))
+    runner = MissionRunner(
+        m,
+        "pid",
+        config=_config(),
+        log_dir=tmp_path,
+        view=False,
+        links=_fake_links(vehicles, FakeSwing()),
+    )
+    result = asyncio.run(asyncio.wait_for(runner.run(), 30))
+    assert result.outcome is Outcome.COMPLETED and result.ok, result.reason
+    assert Phase.TRANSPORT == logschema.TRANSPORT_PHASE  # Table I starts where the runner says
+    assert result.phases == [
+        "preflight",
+        "arm",
+        "offboard",
+        "transport",
+        "hover",
+        "land",
+        "disarm",
+    ]
+    assert result.preflight is not None and result.preflight.passed
+    assert result.stats.ticks > 10 and len(vehicles[0].sent) == len(vehicles[1].sent) > 10
+    log = read_log(result.log_path)
+    assert log.complete, log.note
+    events = log.topic("/mission/event").messages
+    assert [e["phase"] for e in events if e["event"] == "phase"] == result.phases
+    end = events[-1]
+    assert end["event"] == "end" and end["message"] == "completed"
+    assert end["details"]["log_dropped"] == 0 and end["details"]["log_errors"] == {}
+    assert end["details"]["swing_quality_counts"] == {"ok": 1}
+    assert len(log.topic("/control/output")) == result.stats.ticks
+    assert log.topic("/vehicle1/telemetry").messages[0]["flight_mode"] == "HOLD"
+    assert log.info["controller"] == "pid" and '"truth": ""' in log.info["links"]
+
+
+def test_runner_preflight_failure_is_logged_with_the_checklist(tmp_path):
+    m = _mission(on_ground=False)
+    vehicles = _vehicles(m, on_ground=False, params={**PARAMS, "COM_OF_LOSS_T": 2.0})
+    runner = MissionRunner(
+        m,
+        "pid",
+        config=_config(),
+        log_dir=tmp_path,
+        view=False,
+        links=_fake_links(vehicles, FakeSwing()),
+    )
+    result = asyncio.run(asyncio.wait_for(runner.run(), 30))
+    assert result.outcome is Outcome.PREFLIGHT_FAILED and not result.ok
+    assert result.reason.startswith("vehicle 1: COM_OF_LOSS_T 2 s")
+    assert result.preflight.failure.key == "vehicle1.offboard_loss"
+    assert result.phases == ["preflight"] and not any(v.status.armed for v in vehicles)
+    events = read_log(result.log_path).topic("/mission/event").messages
+    assert any(
+        e["event"] == "fault" and e["reason"] == f"preflight: {result.reason}" for e in events
+    )
+    assert events[-1]["message"] == f"preflight_failed: {result.reason}"
 
 
 def test_busy_truth_port_is_a_preflight_failure_naming_the_key():
@@ -278,51 +593,7 @@ def test_busy_truth_port_is_a_preflight_failure_naming_the_key():
     assert result.reason.startswith("links.truth") and str(port) in result.reason
 
 
-def test_log_writer_survives_a_bad_message_and_the_outbox_is_bounded():
-    class Rec:
-        def __init__(self):
-            self.written = []
-
-        def now_ns(self):
-            return time.monotonic_ns()
-
-        def record(self, topic, t_ns, msg):
-            if msg.get("bad"):
-                raise TypeError("cannot encode")
-            self.written.append(topic)
-
-    runner, _, _ = _runner(on_ground=False)
-    runner.rec = Rec()
-    runner._record("/a", {"x": 1})
-    runner._record("/b", {"bad": True})
-    runner._record("/a", {"x": 2})
-    runner._write_outbox()
-    assert runner.rec.written == ["/a", "/a"]
-    assert runner.log_errors == {"/b": 1} and "cannot encode" in runner.log_last_error
-    cap = runner._outbox.maxlen
-    for k in range(cap + 10):
-        runner._record("/c", {"k": k})
-    assert len(runner._outbox) == cap and runner.log_dropped == 10
-
-
-def test_dead_drainer_is_restarted_and_reported():
-    events: list[dict[str, Any]] = []
-    runner, _, _ = _runner(on_ground=False)
-    runner.rec = object()
-    runner._event = lambda event, **f: events.append({"event": event, **f})
-
-    async def main():
-        async def dies():
-            raise RuntimeError("boom")
-
-        runner._drain_task = asyncio.create_task(dies())
-        await asyncio.sleep(0)
-        await asyncio.sleep(0)
-        runner._watch_drainer()
-        restarted = runner._drain_task
-        assert not restarted.done()
-        restarted.cancel()
-
-    asyncio.run(main())
-    assert runner.log_errors["drainer"] == 1
-    assert any(e["event"] == "fault" and "boom" in e["reason"] for e in events)
+def test_a_fresh_report_lists_every_check_not_run():
+    report = PreflightReport()
+    assert [c.status for c in report.checks] == [CheckStatus.NOT_RUN] * len(report.checks)
+    assert not report.passed and report.flown_models() is None

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import tomllib
 
-from groundstation.flight.runner import truth_message
+from groundstation.flight.truth import truth_message
 from groundstation.flight.view import LiveView, ViewSnapshot, render
 from groundstation.missions import load_mission
 from twinlift.errors import ConfigError

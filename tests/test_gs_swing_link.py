@@ -123,7 +123,7 @@ def test_reconnects_after_the_broker_restarts():
                 async with aiomqtt.Client(second.host, second.port, identifier="pub-r") as pub:
                     await pub.publish(SAMPLE_TOPIC, _sample(7, 0.2))
                     await _wait(lambda: link.received >= 1, 5)
-                kinds = [k for _, k, _ in link.events]
+                kinds = [e.change for e in link.events]
                 assert kinds == ["disconnected", "reconnected"]
 
     first = Broker()

@@ -31,6 +31,7 @@ from groundstation.flight.vehicle_link import (  # noqa: E402
     VehicleLinkError,
     VehicleLinks,
 )
+from twinlift.px4 import FlightMode  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -177,7 +178,7 @@ def test_telemetry_arrives_in_enu_flu(two_fakes):
             )
             age = time.monotonic() - v1.state.t_mono
             assert 0.0 <= age < 0.5
-            await _wait(lambda: v1.status.flight_mode == "HOLD")
+            await _wait(lambda: v1.status.flight_mode is FlightMode.HOLD)
             assert v1.system_id == 1 and v2.system_id == 2
 
     asyncio.run(main())
@@ -219,14 +220,16 @@ def test_commands_acked_and_refused(two_fakes):
         async with VehicleLinks(_urls(ports), (1, 2), timeout_s=10) as (v1, v2):
             await v1.arm()
             await v1.wait_for(lambda s: s.armed, 3.0, "armed")
-            await v1.set_mode("OFFBOARD")
-            await v1.wait_for(lambda s: s.flight_mode == "OFFBOARD", 3.0, "offboard")
+            await v1.set_mode(FlightMode.OFFBOARD)
+            await v1.wait_for(lambda s: s.flight_mode is FlightMode.OFFBOARD, 3.0, "offboard")
+            # The status says it by MAVSDK's name, the log by the same word.
+            assert v1.status.in_offboard and v1.status.flight_mode.name == "OFFBOARD"
             await v1.land()
-            await v1.wait_for(lambda s: s.flight_mode == "LAND", 3.0, "land")
+            await v1.wait_for(lambda s: s.flight_mode is FlightMode.LAND, 3.0, "land")
             with pytest.raises(VehicleCommandError, match="refused"):
                 await v2.land()
             with pytest.raises(VehicleLinkError, match="vehicle 2: mode never"):
-                await v2.wait_for(lambda s: s.flight_mode == "LAND", 0.3, "mode never")
+                await v2.wait_for(lambda s: s.flight_mode is FlightMode.LAND, 0.3, "mode never")
 
     asyncio.run(main())
 

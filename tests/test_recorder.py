@@ -13,19 +13,16 @@ import pytest
 from mcap.reader import make_reader
 
 from groundstation.flightlog import schema as logschema
-from groundstation.flightlog.recorder import (
-    FlightRecorder,
+from groundstation.flightlog.encoding import validate_message
+from groundstation.flightlog.errors import (
     LogReadError,
     MessageValidationError,
     NotMcapError,
     RecorderError,
     UnknownTopicError,
-    channel_rates,
-    check_channel_rates,
-    default_log_path,
-    read_log,
-    validate_message,
 )
+from groundstation.flightlog.reader import channel_rates, check_channel_rates, read_log
+from groundstation.flightlog.recorder import FlightRecorder, default_log_path
 
 RNG = np.random.default_rng(5)
 
@@ -393,7 +390,7 @@ def test_a_failing_disk_stops_the_recording_not_the_caller(tmp_path, caplog):
     def disk_full() -> None:
         raise OSError(28, "No space left on device")
 
-    rec._writer.flush = disk_full
+    rec._mcap.writer.flush = disk_full
     rec.record("/swing/sample", None, {"swing_angle": 1.0})
     rec.flush()  # must not raise
     assert rec.closed and isinstance(rec.error, OSError)
@@ -641,3 +638,33 @@ def test_corrupt_chunk_stops_the_read_there(tmp_path):
     assert "200 messages recovered, the rest of the file is unreadable" in log.note
     seqs = log.topic("/swing/sample").field("seq")
     np.testing.assert_array_equal(seqs, np.arange(100))  # the two chunks before it
+
+
+def test_recorder_is_a_log_sink_on_its_own_clock(tmp_path):
+    from groundstation.flightlog.sink import LogClock
+
+    rec = FlightRecorder(tmp_path / "sink.mcap")
+    with pytest.raises(RecorderError, match="clock starts at open"):
+        rec.now_ns()
+    with rec:
+        clock = rec.clock  # (that it is a LogSink, mypy checks where the runner uses it)
+        t = time.monotonic()
+        assert rec.log_time_ns(t) == clock.log_time_ns(t)
+        rec.record("/swing/sample", clock.log_time_ns(t), {"swing_angle": 0.0})
+        assert rec.dropped == 0 and rec.error is None
+    log = read_log(tmp_path / "sink.mcap")
+    assert int(log.info["start_time_ns"]) == clock.wall0_ns  # the log's time zero is the clock's
+    assert log.topic("/swing/sample").log_time_ns.tolist() == [clock.log_time_ns(t)]
+    later = LogClock(clock.wall0_ns, clock.mono0_ns - 1_000_000_000)
+    assert later.log_time_ns(t) - clock.log_time_ns(t) == 1_000_000_000
+
+
+def test_a_recorder_can_write_on_the_producers_clock(tmp_path):
+    from groundstation.flightlog.sink import LogClock
+
+    clock = LogClock(1_700_000_000_000_000_000, time.monotonic_ns())
+    with FlightRecorder(tmp_path / "c.mcap", clock=clock) as rec:
+        assert rec.clock is clock
+        rec.record("/swing/sample", clock.now_ns(), {"swing_angle": 0.0})
+    log = read_log(tmp_path / "c.mcap")
+    assert log.start_ns == clock.wall0_ns == int(log.info["start_time_ns"])

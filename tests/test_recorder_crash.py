@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from groundstation.flightlog import schema as logschema
-from groundstation.flightlog.recorder import read_log
+from groundstation.flightlog.reader import read_log
 
 WRITER = textwrap.dedent(
     """

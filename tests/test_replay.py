@@ -13,7 +13,8 @@ import pytest
 
 from groundstation.cli import main as cli_main
 from groundstation.core.metrics import table_one
-from groundstation.flightlog.recorder import FlightRecorder, read_log
+from groundstation.flightlog.reader import read_log
+from groundstation.flightlog.recorder import FlightRecorder
 from groundstation.flightlog.replay import ReplayError, flight_tables
 
 TARGET1 = np.array([1.0, -0.7, 1.8])

@@ -20,9 +20,10 @@ import collections
 import contextlib
 import time
 from dataclasses import dataclass
-from typing import Any
+from enum import StrEnum
+from typing import TYPE_CHECKING
 
-from groundstation.errors import TwinLiftError
+from groundstation.errors import GroundStationError
 from groundstation.flight.config import parse_host_port
 from swing_sensor.payload import (
     SAMPLE_TOPIC,
@@ -34,11 +35,30 @@ from swing_sensor.payload import (
     decode_status,
 )
 
-__all__ = ["SwingLinkError", "SwingReading", "SwingLink"]
+if TYPE_CHECKING:
+    import aiomqtt
+
+__all__ = ["SwingLinkError", "SwingReading", "LinkChange", "LinkEvent", "SwingLink"]
 
 
-class SwingLinkError(TwinLiftError):
+class SwingLinkError(GroundStationError):
     """The swing sensor's broker cannot be reached, or no sample came in time."""
+
+
+class LinkChange(StrEnum):
+    """What happened to the broker connection."""
+
+    DISCONNECTED = "disconnected"
+    RECONNECTED = "reconnected"
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """A change of the broker connection, for the log."""
+
+    t_mono: float
+    change: LinkChange
+    message: str
 
 
 @dataclass(frozen=True)
@@ -79,8 +99,8 @@ class SwingLink:
         Valid samples per quality (``ok``, ``degraded``, ``uncalibrated``).
     disconnects, reconnects : int
         Broker connections lost and re-established.
-    events : deque of (float, str, str)
-        ``(t_mono, kind, message)`` with kind ``disconnected`` / ``reconnected``, for the log.
+    events : deque of LinkEvent
+        Broker connections lost and re-established, for the log.
     """
 
     def __init__(
@@ -107,7 +127,7 @@ class SwingLink:
         self.quality_counts: dict[str, int] = {}
         self.disconnects = 0
         self.reconnects = 0
-        self.events: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=256)
+        self.events: collections.deque[LinkEvent] = collections.deque(maxlen=256)
         self.status: SwingStatus | None = None
         self.history: collections.deque[SwingReading] = collections.deque(maxlen=8192)
         #: Receive times of the latest samples (not drained: the loop aligns to them).
@@ -117,11 +137,11 @@ class SwingLink:
         self.seq_gaps = 0
         self.last_error: str | None = None
         self.disconnected: str | None = None
-        self._client = None
-        self._task: asyncio.Task | None = None
+        self._client: aiomqtt.Client | None = None
+        self._task: asyncio.Task[None] | None = None
         self._new_sample = asyncio.Event()
 
-    async def _connect(self) -> Any:
+    async def _connect(self) -> aiomqtt.Client:
         """A new connected and subscribed client; the client is closed again on any failure."""
         import aiomqtt
 
@@ -180,7 +200,9 @@ class SwingLink:
             # Samples stop; the loop's staleness check turns that into the mission's policy.
             self.disconnects += 1
             self.disconnected = f"broker connection lost: {why}"
-            self.events.append((time.monotonic(), "disconnected", self.disconnected))
+            self.events.append(
+                LinkEvent(time.monotonic(), LinkChange.DISCONNECTED, self.disconnected)
+            )
             await self._close_client()
             delay = self.reconnect_min_s
             while self._client is None:
@@ -192,7 +214,9 @@ class SwingLink:
                     delay = min(2.0 * delay, self.reconnect_max_s)
             self.reconnects += 1
             self.disconnected = None
-            self.events.append((time.monotonic(), "reconnected", f"reconnected to {self.url}"))
+            self.events.append(
+                LinkEvent(time.monotonic(), LinkChange.RECONNECTED, f"reconnected to {self.url}")
+            )
 
     def handle(self, topic: str, payload: object, t_mono: float | None = None) -> None:
         """Validate and store one message (called by the reader; public for tests).

@@ -2,8 +2,10 @@
 
 This is the ground station's only MAVLink boundary. Telemetry arrives in
 NED/FRD and leaves this module in ENU/FLU (``groundstation.core.frames``);
-setpoints arrive as NED/FRD quaternions (from ``groundstation.core.setpoint``) and
-leave as one SET_ATTITUDE_TARGET per call.
+setpoints arrive in ENU/FLU (from ``groundstation.core.setpoint``) and leave as
+one SET_ATTITUDE_TARGET per call, in NED/FRD (:func:`wire_attitude`). Flight
+modes are :class:`twinlift.px4.FlightMode` (MAVSDK reports them by the same
+names), commanded through PX4's one mode encoding in :mod:`twinlift.px4`.
 
 Why not ``Offboard.set_attitude``: MAVSDK re-sends the last offboard setpoint
 every 50 ms on its own thread, so a frozen ground station would keep the
@@ -27,13 +29,15 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.frames import ned_to_enu, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu
-from groundstation.errors import TwinLiftError
+from groundstation.errors import GroundStationError
+from twinlift.px4 import BASE_MODE_CUSTOM_ARMED, FlightMode
 
 __all__ = [
     "VehicleLinkError",
@@ -42,21 +46,15 @@ __all__ = [
     "StateSample",
     "AttitudeSample",
     "VehicleStatus",
+    "LandedState",
+    "StatusEvent",
     "VehicleLink",
     "VehicleLinks",
-    "PX4_MODES",
+    "wire_attitude",
 ]
 
 Vec = NDArray[np.float64]
 
-# PX4 custom modes for DO_SET_MODE: (main, sub).
-PX4_MODES: dict[str, tuple[int, int]] = {
-    "OFFBOARD": (6, 0),
-    "HOLD": (4, 3),
-    "LAND": (4, 6),
-    "TAKEOFF": (4, 2),
-    "POSCTL": (3, 0),
-}
 _MAV_CMD_DO_SET_MODE = 176
 _MAV_CMD_COMPONENT_ARM_DISARM = 400
 _MAV_CMD_NAV_TAKEOFF = 22
@@ -67,7 +65,7 @@ _MAV_RESULT_IN_PROGRESS = 5
 _TYPE_MASK_ATTITUDE_THRUST = 0b0000_0111
 
 
-class VehicleLinkError(TwinLiftError):
+class VehicleLinkError(GroundStationError):
     """Anything that goes wrong between the ground station and a vehicle."""
 
 
@@ -96,25 +94,65 @@ class AttitudeSample:
     t_mono: float
 
 
+class LandedState(StrEnum):
+    """Whether a vehicle is on the ground, by MAVSDK's names (EXTENDED_SYS_STATE)."""
+
+    UNKNOWN = "UNKNOWN"
+    ON_GROUND = "ON_GROUND"
+    IN_AIR = "IN_AIR"
+    TAKING_OFF = "TAKING_OFF"
+    LANDING = "LANDING"
+
+    @classmethod
+    def from_name(cls, name: str) -> LandedState:
+        """The state called ``name``; ``UNKNOWN`` for a name MAVSDK may add later."""
+        try:
+            return cls(str(name).upper())
+        except ValueError:
+            return cls.UNKNOWN
+
+
 @dataclass
 class VehicleStatus:
     """Heartbeat-driven state of one vehicle (what the autopilot says, not what we asked)."""
 
     connected: bool = False
     armed: bool = False
-    flight_mode: str = "UNKNOWN"
-    landed_state: str = "UNKNOWN"
+    flight_mode: FlightMode = FlightMode.UNKNOWN
+    landed_state: LandedState = LandedState.UNKNOWN
     health_ok: bool = False
     health: dict[str, bool] | None = None
     t_heartbeat: float = 0.0
 
+    @property
+    def in_offboard(self) -> bool:
+        """Whether the heartbeat says OFFBOARD."""
+        return self.flight_mode is FlightMode.OFFBOARD
 
-def wire_attitude(q_enu_flu: Sequence[float]) -> Vec:
+    @property
+    def on_ground(self) -> bool:
+        """Whether EXTENDED_SYS_STATE says ON_GROUND."""
+        return self.landed_state is LandedState.ON_GROUND
+
+
+@dataclass(frozen=True)
+class StatusEvent:
+    """A change of one status field, for the log: ``vehicle N <name>: <value>``.
+
+    ``value`` is as the log writes it: a bool, or the name of a mode or state.
+    """
+
+    t_mono: float
+    name: str
+    value: bool | str
+
+
+def wire_attitude(q_enu_flu: ArrayLike) -> Vec:
     """An attitude setpoint as it goes out over MAVLink: FRD body -> NED, ``(w, x, y, z)``."""
     return q_enu_flu_to_ned_frd(q_enu_flu)
 
 
-def _setpoint_json(target_system: int, q_ned_frd: Sequence[float], thrust: float) -> str:
+def _setpoint_json(target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float) -> str:
     return json.dumps(
         {
             "time_boot_ms": 0,
@@ -159,9 +197,7 @@ class VehicleLink:
         # Every sample, for the recorder; deques are safe between threads.
         self.state_history: collections.deque[StateSample] = collections.deque(maxlen=history)
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
-        self.status_events: collections.deque[tuple[float, str, Any]] = collections.deque(
-            maxlen=history
-        )
+        self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
         self._telemetry = Telemetry(system)
         self._direct = MavlinkDirect(system)
@@ -209,8 +245,8 @@ class VehicleLink:
         self._attitude = sample
         self.attitude_history.append(sample)
 
-    def _event(self, name: str, value: Any) -> None:
-        self.status_events.append((time.monotonic(), name, value))
+    def _event(self, name: str, value: bool | str) -> None:
+        self.status_events.append(StatusEvent(time.monotonic(), name, value))
 
     def _on_armed(self, armed: bool, _ud: Any = None) -> None:
         if armed != self.status.armed:
@@ -219,17 +255,18 @@ class VehicleLink:
         self.status.t_heartbeat = time.monotonic()
 
     def _on_mode(self, mode: Any, _ud: Any = None) -> None:
-        name = getattr(mode, "name", str(mode))
-        if name != self.status.flight_mode:
-            self._event("flight_mode", name)
-        self.status.flight_mode = name
+        # MAVSDK's FlightMode names are twinlift.px4.FlightMode's.
+        flight_mode = FlightMode.from_name(getattr(mode, "name", str(mode)))
+        if flight_mode is not self.status.flight_mode:
+            self._event("flight_mode", flight_mode.name)
+        self.status.flight_mode = flight_mode
         self.status.t_heartbeat = time.monotonic()
 
     def _on_landed(self, state: Any, _ud: Any = None) -> None:
-        name = getattr(state, "name", str(state))
-        if name != self.status.landed_state:
-            self._event("landed_state", name)
-        self.status.landed_state = name
+        landed = LandedState.from_name(getattr(state, "name", str(state)))
+        if landed is not self.status.landed_state:
+            self._event("landed_state", landed.value)
+        self.status.landed_state = landed
 
     def _on_health(self, h: Any, _ud: Any = None) -> None:
         health = {
@@ -273,7 +310,7 @@ class VehicleLink:
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def send_attitude_target(self, q_enu_flu: Sequence[float], thrust: float) -> float:
+    def send_attitude_target(self, q_enu_flu: Sequence[float] | Vec, thrust: float) -> float:
         """Send one SET_ATTITUDE_TARGET now; return the monotonic time it left.
 
         Parameters
@@ -316,7 +353,7 @@ class VehicleLink:
         from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 
         p = list(params) + [0.0] * (7 - len(params))
-        fields = {
+        fields: dict[str, int | float | None] = {
             "target_system": self.system_id,
             "target_component": 1,
             "command": command,
@@ -357,11 +394,9 @@ class VehicleLink:
                 f"vehicle {self.index + 1}: command {command}: no ack within {timeout_s} s"
             ) from e
 
-    async def set_mode(self, mode: str) -> None:
-        """Ask for a PX4 mode by name (``OFFBOARD``, ``HOLD``, ``LAND``...)."""
-        main, sub = PX4_MODES[mode]
-        # 129 = custom mode enabled | safety armed, as MAVSDK sends it.
-        await self.command(_MAV_CMD_DO_SET_MODE, 129, main, sub)
+    async def set_mode(self, mode: FlightMode) -> None:
+        """Ask for a PX4 mode (``OFFBOARD``, ``HOLD``...): DO_SET_MODE as MAVSDK sends it."""
+        await self.command(_MAV_CMD_DO_SET_MODE, BASE_MODE_CUSTOM_ARMED, mode.main, mode.sub)
 
     async def arm(self) -> None:
         """Arm (the ack alone is not trusted: see :meth:`wait_for`)."""
@@ -387,16 +422,18 @@ class VehicleLink:
 
     async def hold(self) -> None:
         """Autopilot hold (AUTO.LOITER): the vehicle holds its position on its own."""
-        await self.set_mode("HOLD")
+        await self.set_mode(FlightMode.HOLD)
 
-    async def wait_for(self, predicate, timeout_s: float, what: str) -> None:
+    async def wait_for(
+        self, predicate: Callable[[VehicleStatus], bool], timeout_s: float, what: str
+    ) -> None:
         """Wait until ``predicate(status)`` holds (heartbeat-driven); else VehicleLinkError."""
         deadline = time.monotonic() + timeout_s
         while not predicate(self.status):
             if time.monotonic() > deadline:
                 raise VehicleLinkError(
                     f"vehicle {self.index + 1}: {what} not reached within {timeout_s} s "
-                    f"(mode {self.status.flight_mode}, armed {self.status.armed}, "
+                    f"(mode {self.status.flight_mode.name}, armed {self.status.armed}, "
                     f"landed {self.status.landed_state})"
                 )
             await asyncio.sleep(0.02)
@@ -495,7 +532,7 @@ class VehicleLinks:
 
         deadline = time.monotonic() + self.timeout_s
         while True:
-            found = {}
+            found: dict[int, Any] = {}
             for s in self._mavsdk.get_systems():
                 # A system can appear before its heartbeat is processed (GENERIC, not connected).
                 if s.is_connected() and s.autopilot_type() == Autopilot.PX4:

@@ -1,8 +1,9 @@
 """Live terminal view of a flight: phase, time, position errors, theta_s, loop health.
 
-:func:`render` is pure (a snapshot in, lines out); :class:`LiveView` prints
-it a few times a second: in place on a terminal, one line every couple of
-seconds otherwise (logs, CI).
+:func:`snapshot` (the flight's state in, a :class:`ViewSnapshot` out) and
+:func:`render` (a snapshot in, lines out) are pure; :class:`LiveView` prints a
+fresh snapshot a few times a second: in place on a terminal, one line every
+couple of seconds otherwise (logs, CI).
 """
 
 from __future__ import annotations
@@ -11,13 +12,16 @@ import asyncio
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["ViewSnapshot", "render", "LiveView"]
+from groundstation.flight.loop import LoopStats, TickResult
+
+__all__ = ["ViewSnapshot", "snapshot", "render", "LiveView"]
 
 
 @dataclass
@@ -28,8 +32,8 @@ class ViewSnapshot:
     controller: str = ""
     phase: str = "idle"
     t: float = 0.0
-    e_xi1: np.ndarray | None = None
-    e_xi2: np.ndarray | None = None
+    e_xi1: NDArray[np.float64] | None = None
+    e_xi2: NDArray[np.float64] | None = None
     swing_angle: float = math.nan
     ticks: int = 0
     missed_deadlines: int = 0
@@ -41,7 +45,50 @@ class ViewSnapshot:
     note: str = ""
 
 
-def _err(e: np.ndarray | None) -> str:
+def snapshot(
+    *,
+    mission: str,
+    controller: str,
+    phase: str,
+    stats: LoopStats | None = None,
+    last: TickResult | None = None,
+    target: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    transport_t0: float | None = None,
+    modes: Sequence[str] = ("?", "?"),
+    now: float | None = None,
+) -> ViewSnapshot:
+    """What the view shows of a flight.
+
+    Parameters
+    ----------
+    stats, last, target
+        The control loop's counters, latest tick and target (None before it runs).
+    transport_t0
+        Monotonic time the transport started (the view's ``t`` counts from it).
+    modes
+        Both vehicles' flight modes.
+    now
+        Monotonic time of the snapshot (default: now).
+    """
+    s = ViewSnapshot(mission=mission, controller=controller, phase=phase)
+    if stats is not None:
+        s.ticks = stats.ticks
+        s.missed_deadlines = stats.missed_deadlines
+        s.stale = dict(stats.stale)
+        s.saturations = stats.saturations
+        s.latency_s = stats.last_latency_s
+        s.ages = dict(stats.last_ages)
+    if transport_t0 is not None:
+        s.t = (time.monotonic() if now is None else now) - transport_t0
+    if last is not None and last.state is not None and target is not None:
+        s.e_xi1 = last.state.xi1 - target[0]
+        s.e_xi2 = last.state.xi2 - target[1]
+        s.swing_angle = last.state.swing_angle
+    s.modes = (modes[0], modes[1])
+    return s
+
+
+def _err(e: NDArray[np.float64] | None) -> str:
     if e is None:
         return "   --  "
     return f"{float(np.linalg.norm(e)):6.3f}m"

@@ -1,6 +1,47 @@
 """The flight log: MCAP files of every flight, and what is read back from them.
 
-The log's channels and schemas (:mod:`~groundstation.flightlog.schema`), the
-recorder that writes them, the reader, ``replay`` (Table I from a log, a log
-re-run through a fresh controller) and the plots.
+=============================  ==============================================================
+module                         job
+=============================  ==============================================================
+``schema``                     the channels, their jsonschemas and rates: what a log holds
+``sink``                       the seam between producers and the writer (:class:`LogSink`,
+                               :class:`LogClock`)
+``recorder``                   the writer (:class:`FlightRecorder`) and its flush thread
+``encoding``                   messages as JSON bytes; validation against the schemas
+``provenance``                 the ``twinlift`` metadata record: mission, versions, git
+``reader``                     :func:`read_log`, also of truncated and damaged files
+``replay``                     Table I of a log; a log re-run through a fresh controller
+``plots``                      figures of a replayed flight
+``replay_cli``                 ``groundstation replay``
+=============================  ==============================================================
+
+Nothing here imports the flight app (:mod:`groundstation.flight`): the log is below it.
 """
+
+from groundstation.flightlog.errors import (
+    LogReadError,
+    MessageValidationError,
+    NotMcapError,
+    RecorderError,
+    ReplayError,
+    UnknownTopicError,
+)
+from groundstation.flightlog.reader import FlightLog, TopicLog, read_log
+from groundstation.flightlog.recorder import FlightRecorder
+from groundstation.flightlog.sink import LogClock, LogSink, NullSink
+
+__all__ = [
+    "FlightLog",
+    "FlightRecorder",
+    "LogClock",
+    "LogReadError",
+    "LogSink",
+    "MessageValidationError",
+    "NotMcapError",
+    "NullSink",
+    "RecorderError",
+    "ReplayError",
+    "TopicLog",
+    "UnknownTopicError",
+    "read_log",
+]

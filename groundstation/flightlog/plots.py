@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from groundstation.flightlog import schema as logschema
+from groundstation.flightlog.replay import ReplayResult
 
 if TYPE_CHECKING:
-    from groundstation.flightlog.replay import ReplayResult
+    from matplotlib.figure import Figure
+    from numpy.typing import NDArray
 
 __all__ = ["plot_flight"]
 
@@ -25,7 +27,8 @@ _AXES = ("x", "y", "z")
 _STYLE = {"measured": "-", "truth": "--"}
 
 
-def _figure(rows: int, cols: int = 1, height: float = 2.4) -> Any:
+def _figure(rows: int, cols: int = 1, height: float = 2.4) -> tuple[Figure, NDArray[np.object_]]:
+    """A figure of ``rows`` x ``cols`` axes sharing x (``axes[row, col]``: :class:`Axes`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -35,7 +38,7 @@ def _figure(rows: int, cols: int = 1, height: float = 2.4) -> Any:
     return fig, axes
 
 
-def _save(fig: Any, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     return path
 

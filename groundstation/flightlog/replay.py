@@ -1,4 +1,4 @@
-"""``groundstation replay LOG``: the paper's Table I (and plots) from a flight log.
+"""The paper's Table I from a flight log, and a log re-run through a fresh controller.
 
 Table I is computed with :func:`groundstation.core.metrics.table_one` twice when
 the log allows it:
@@ -19,8 +19,9 @@ targets come from the transport event (``target_xi1``, ``target_xi2``), else
 the log's metadata, else the controller's desired positions in
 ``/control/input``, else the mission TOML kept in the metadata.
 
-``--rates`` lists every channel's message count and rate against the
-catalogue (:func:`groundstation.flightlog.recorder.check_channel_rates`).
+``groundstation replay`` (:mod:`groundstation.flightlog.replay_cli`) prints it;
+its ``--rates`` lists every channel's message count and rate against the
+catalogue (:func:`groundstation.flightlog.reader.check_channel_rates`).
 
 The flight app prints its Table I with :func:`flight_tables` on the log it
 just wrote, so ``replay`` of that log prints the same table.
@@ -28,29 +29,22 @@ just wrote, so ``replay`` of that log prints the same table.
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
-import sys
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tomllib
 from numpy.typing import NDArray
 
-from groundstation.errors import TwinLiftError
+from groundstation.core.references import Hold
 from groundstation.flightlog import schema as logschema
-from groundstation.flightlog.recorder import (
-    FlightLog,
-    LogReadError,
-    channel_rates,
-    check_channel_rates,
-    iter_messages,
-    read_log,
-)
+from groundstation.flightlog.errors import ReplayError
+from groundstation.flightlog.reader import FlightLog, iter_messages, read_log
+
+if TYPE_CHECKING:
+    from groundstation.core.metrics import TableOne
 
 __all__ = [
     "ReplayError",
@@ -61,8 +55,6 @@ __all__ = [
     "flight_tables",
     "rerun_controller",
     "RerunResult",
-    "add_arguments",
-    "run",
 ]
 
 Vec = NDArray[np.float64]
@@ -70,10 +62,6 @@ Vec = NDArray[np.float64]
 #: Phases that belong to Table I's record (it ends at the first other phase):
 #: the transport alone, as in the offline ``simulate`` (its ``duration_s``).
 TABLE_PHASES = (logschema.TRANSPORT_PHASE,)
-
-
-class ReplayError(TwinLiftError, ValueError):
-    """A log that is readable but does not hold what Table I needs."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +91,7 @@ class ReplayResult:
     """Table I of one log, per source, and what it was computed from."""
 
     log: FlightLog
-    tables: dict[str, Any]  # source -> groundstation.core.metrics.TableOne
+    tables: dict[str, TableOne]  #: per source (measured, truth)
     series: dict[str, FlightSeries]
     t0_ns: int
     t_end_ns: int
@@ -317,7 +305,7 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     )
 
 
-# --------------------------------------------------------------------------- CLI
+# --------------------------------------------------------------------------- re-run
 
 
 @dataclass(frozen=True)
@@ -341,27 +329,27 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     from groundstation.missions import load_mission_text
 
     flight = log if isinstance(log, FlightLog) else read_log(log)
-    info = flight.metadata.get("twinlift", {})
+    info = flight.info
     text = info.get("mission_toml") or ""
     if not text:
         raise ReplayError(f"{flight.path}: the log holds no mission to rebuild the controller from")
     name = controller or info.get("controller") or ""
-    outputs = {m.get("tick"): m for _, m in iter_messages(flight, "/control/output")}
+    outputs = {m.get("tick"): m for _, m in iter_messages(flight, logschema.CONTROL_OUTPUT_TOPIC)}
     mission = load_mission_text(text, info.get("mission_name") or "log")
     ctrl = make_controller(name, mission)
     phase = None
     target = None
     ticks = 0
     worst = 0.0
-    for _, m in iter_messages(flight, "/control/input"):
+    for _, m in iter_messages(flight, logschema.CONTROL_INPUT_TOPIC):
         if m.get("phase") != phase:
             phase = m.get("phase")
-            if phase == "transport":
+            if phase == logschema.TRANSPORT_PHASE:
                 ctrl.reset()
-        xi_d = (m.get("xi1_d"), m.get("xi2_d"))
-        if xi_d[0] is not None and xi_d[1] is not None and xi_d != target:
-            target = xi_d
-            ctrl.set_target(*xi_d)
+        xi1_d, xi2_d = m.get("xi1_d"), m.get("xi2_d")
+        if xi1_d is not None and xi2_d is not None and (xi1_d, xi2_d) != target:
+            target = (xi1_d, xi2_d)
+            ctrl.set_reference(Hold(xi1_d, xi2_d))
         state = SystemState.from_arrays(
             m["xi1"], m["xi2"], m["v1"], m["v2"], m["swing_angle"], m["swing_rate"]
         )
@@ -372,112 +360,3 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
         worst = max(worst, float(np.max(np.abs(u - np.asarray(logged["thrust_vectors"], float)))))
         ticks += 1
     return RerunResult(controller=name, ticks=ticks, max_abs_difference_n=worst)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("logs", nargs="+", metavar="LOG", help="flight log(s) (.mcap)")
-    parser.add_argument(
-        "--json",
-        action="store_true",
-        help="print Table I as JSON: {measured: {...}, truth: {...}, log: {...}} "
-        "(several logs: an object keyed by path)",
-    )
-    parser.add_argument("--plot", metavar="DIR", help="write PNG plots (like the paper's Fig. 4)")
-    parser.add_argument(
-        "--rates",
-        action="store_true",
-        help="also list every channel's messages and rate against its expected rate",
-    )
-
-
-def _describe(result: ReplayResult) -> str:
-    info = result.log.info
-    s = result.log.summary_dict()
-    lines = [
-        f"log {result.log.path}: mission {info.get('mission_name', '?')}, "
-        f"controller {info.get('controller', '?')}, {s['duration_s']:.1f} s, "
-        f"{s['messages']} messages, {'complete' if result.log.complete else 'INCOMPLETE'}"
-    ]
-    lines += [f"  note: {n}" for n in result.notes]
-    lines.append(
-        f"  t=0 at the {result.t0_source}; record {(result.t_end_ns - result.t0_ns) * 1e-9:.1f} s;"
-        f" targets from {result.target_source}"
-    )
-    return "\n".join(lines)
-
-
-def _rates_text(log: FlightLog) -> str:
-    try:
-        control = float(log.info.get("control_rate_hz") or 100.0)
-    except ValueError:
-        control = 100.0
-    expected = logschema.expected_rates(control)
-    rates = channel_rates(log)
-    lines = [f"  {'channel':<22}{'messages':>9}{'msg/s':>9}{'expected':>10}"]
-    for topic in logschema.TOPICS:
-        want = expected.get(topic)
-        lines.append(
-            f"  {topic:<22}{len(log.topic(topic)):>9}{rates.get(topic, 0.0):>9.1f}"
-            f"{'event' if want is None else f'{want:g}':>10}"
-        )
-    for problem in check_channel_rates(log, control_rate_hz=control):
-        lines.append(f"  RATE: {problem}")
-    return "\n".join(lines)
-
-
-def run(args: argparse.Namespace) -> int:
-    from groundstation.core.metrics import format_table
-
-    results: list[ReplayResult] = []
-    status = 0
-    for path in args.logs:
-        try:
-            results.append(flight_tables(path))
-        except (LogReadError, ReplayError) as exc:
-            print(f"groundstation replay: {exc}", file=sys.stderr)
-            status = 2 if isinstance(exc, LogReadError) else 1
-    if args.plot and results:
-        from groundstation.flightlog.plots import plot_flight
-
-        for r in results:
-            sub = Path(args.plot) if len(results) == 1 else Path(args.plot) / r.log.path.stem
-            for png in plot_flight(r, sub):
-                print(f"wrote {png}", file=sys.stderr if args.json else sys.stdout)
-    if args.json:
-        if len(args.logs) == 1 and results:
-            print(json.dumps(_json_safe(results[0].to_json())))
-        elif results:
-            print(json.dumps({str(r.log.path): _json_safe(r.to_json()) for r in results}))
-        return status
-    rows = {}
-    for r in results:
-        print(_describe(r))
-        if args.rates:
-            print(_rates_text(r.log))
-        for src, table in r.tables.items():
-            rows[f"{r.label} ({src})"] = table
-    if rows:
-        print()
-        print(format_table(rows))
-    return status
-
-
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``replay`` alone (``python -m groundstation.flightlog.replay LOG``)."""
-    parser = argparse.ArgumentParser(prog="groundstation replay", description=__doc__)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -116,7 +116,9 @@ def _nullable(prop: dict[str, Any]) -> dict[str, Any]:
     return prop
 
 
-def _schema(title: str, description: str, props: dict[str, Any], required: list[str]) -> dict:
+def _schema(
+    title: str, description: str, props: dict[str, Any], required: list[str]
+) -> dict[str, Any]:
     missing = [r for r in required if r not in props]
     if missing:  # a typo here would make the schema unsatisfiable
         raise AssertionError(f"schema {title}: required {missing} not in properties")
