@@ -67,11 +67,9 @@ def world_only_cpu(seconds: float) -> float:
     import socket
 
     from groundstation.missions import load_mission
-    from sim_bridge.physics.world import World
+    from sim_bridge.plant import make_world
 
-    mission = load_mission("indoor")
-    world = World(mission.world_config(), 0)
-    world.reset((mission.start.xi1, mission.start.xi2))
+    world = make_world(load_mission("indoor"), seed=0, on_ground=False)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()

@@ -20,22 +20,15 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
+from sim_bridge.autopilot import STREAMS as AUTOPILOT_STREAMS
 from sim_bridge.config import TelemetryConfig
 
 # Test-only helpers live under tests/support (not installed).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from support.emulator import EmulatorProcess  # noqa: E402
 
-STREAMS = {
-    "HEARTBEAT": "heartbeat_hz",
-    "SYS_STATUS": "sys_status_hz",
-    "EXTENDED_SYS_STATE": "extended_sys_state_hz",
-    "ATTITUDE_QUATERNION": "attitude_quaternion_hz",
-    "LOCAL_POSITION_NED": "local_position_ned_hz",
-    "ODOMETRY": "odometry_hz",
-    "ATTITUDE": "attitude_hz",
-    "GLOBAL_POSITION_INT": "global_position_int_hz",
-}
+#: stream name -> its [emulator.telemetry] rate field (the autopilot's own table)
+STREAMS = {name: cfg_field for name, (_, cfg_field) in AUTOPILOT_STREAMS.items()}
 
 
 def main() -> int:

@@ -39,14 +39,11 @@ from sim_bridge.autopilot import Autopilot
 from sim_bridge.config import EmulatorConfig
 from sim_bridge.errors import EmulatorConfigError, ParamError
 from sim_bridge.link import MavlinkUdpLink
-from sim_bridge.params import ParamTable
-from sim_bridge.position_control import inverse_thrust_curve
-from sim_bridge.px4_params import default_param_specs
+from sim_bridge.physics import CargoState, VehicleState, World
 from sim_bridge.sensors.imu import CargoImu, PtySerialPort
-from sim_bridge.sensors.vio import VioSensor
 from sim_bridge.truth import TruthPublisher
 
-__all__ = ["Bridge", "BridgeStats", "hover_thrust"]
+__all__ = ["Bridge", "BridgeStats"]
 
 _RESYNC_AFTER_S = 0.05
 _MAX_LAG_STEPS = 5  # sleep at most this many steps: bounds the lag and a burst's length
@@ -54,11 +51,6 @@ _LEAD_STEPS = 2  # a setpoint may run physics this many steps ahead of the clock
 _LATENCY_SAMPLES = 200_000
 _WORK_BINS_PER_S = 20_000  # 50 us bins
 _WORK_BINS = 401  # up to 20 ms; the last bin holds everything longer
-
-
-def hover_thrust(mass: float, g: float, max_thrust: float, curve: float) -> float:
-    """Normalised command at which a vehicle of ``mass`` alone hovers (MPC_THR_HOVER)."""
-    return inverse_thrust_curve(mass * g / max_thrust, curve)
 
 
 @dataclass
@@ -154,7 +146,7 @@ class Bridge:
 
     def __init__(
         self,
-        world: Any,
+        world: World,
         config: EmulatorConfig,
         *,
         on_ground: bool,
@@ -182,7 +174,7 @@ class Bridge:
         self._next_imu = 0.0
         self._next_truth = 0.0
         self._imu_period = 0.01
-        self._snapshot: Any = None
+        self._snapshot: tuple[VehicleState, VehicleState] | None = None
         self._snapshot_t = math.nan
         self._woke_ns = 0
         self._truth_period = 0.01
@@ -210,28 +202,26 @@ class Bridge:
         wcfg = world.config
         rng = np.random.default_rng(self.seed)
         seeds = rng.integers(0, 2**63 - 1, size=3)
+        origin = (cfg.origin_lat_deg, cfg.origin_lon_deg, cfg.origin_alt_m)
         for i, vcfg in enumerate(cfg.vehicles):
             link = MavlinkUdpLink(
                 vcfg.sysid, (vcfg.bind_host, vcfg.bind_port), (vcfg.gcs_host, vcfg.gcs_port)
             )
             self.links.append(link)
-            vehicle = wcfg.vehicles[i]
-            specs = default_param_specs(
-                sysid=vcfg.sysid,
-                hover_thrust=hover_thrust(
-                    vehicle.mass, wcfg.g, vehicle.max_thrust, vehicle.thrust_curve
-                ),
-                thrust_curve=vehicle.thrust_curve,
-                inner_loop=wcfg.inner_loop,
-                failsafe=cfg.failsafe,
-            )
             try:
-                params = ParamTable(specs, cfg.params)
-            except ParamError as e:
-                raise EmulatorConfigError("emulator.params", str(e)) from e
-            vio = VioSensor(cfg.vio, np.random.default_rng(int(seeds[i])))
-            try:
-                ap = self._autopilot(i, link, params, vio, vehicle.max_thrust)
+                ap = Autopilot.for_vehicle(
+                    i,
+                    link.mav,
+                    world,
+                    params=cfg.params,
+                    telemetry=cfg.telemetry,
+                    vio=cfg.vio,
+                    failsafe=cfg.failsafe,
+                    origin=origin,
+                    armed=not self.on_ground,
+                    rng=np.random.default_rng(int(seeds[i])),
+                    link_counters=link.counters,
+                )
             except ParamError as e:
                 raise EmulatorConfigError("emulator.params", str(e)) from e
             # Both vehicles' streams on one phase with the IMU and truth: one wake per period.
@@ -243,22 +233,6 @@ class Bridge:
             self.imu = CargoImu(cfg.imu, np.random.default_rng(int(seeds[2])), g=wcfg.g)
         if cfg.truth.enabled:
             self.truth = TruthPublisher(cfg.truth.host, cfg.truth.port)
-
-    def _autopilot(
-        self, i: int, link: MavlinkUdpLink, params: ParamTable, vio: VioSensor, max_thrust: float
-    ) -> Autopilot:
-        cfg = self.config
-        return Autopilot(
-            i,
-            link.mav,
-            self.world,
-            params,
-            cfg.telemetry,
-            vio,
-            (cfg.origin_lat_deg, cfg.origin_lon_deg, cfg.origin_alt_m),
-            armed=not self.on_ground,
-            max_thrust_n=max_thrust,
-        )
 
     def close(self) -> None:
         """Close everything that was opened (safe to call twice)."""
@@ -275,7 +249,7 @@ class Bridge:
         """Stop :meth:`run` after the current step (signal-handler safe)."""
         self._stop = True
 
-    def _service(self, ready: Sequence[Any]) -> None:
+    def _service(self, ready: Sequence[MavlinkUdpLink]) -> None:
         t = self.world.t
         for link in ready:
             ap = self.autopilots[self.links.index(link)]
@@ -462,7 +436,11 @@ class Bridge:
         work[min(int((time.monotonic() - started) * _WORK_BINS_PER_S), len(work) - 1)] += 1
 
     def _send_imu(
-        self, t: float, states: Sequence[Any], cargo: Any, swing: tuple[float, float]
+        self,
+        t: float,
+        states: Sequence[VehicleState],
+        cargo: CargoState,
+        swing: tuple[float, float],
     ) -> None:
         assert self.imu is not None and self.imu_port is not None
         v1, v2 = states

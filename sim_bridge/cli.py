@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import signal
 import sys
-from typing import Any
+from typing import TYPE_CHECKING
 
 from sim_bridge.config import EmulatorConfig
 from twinlift.errors import TwinLiftError
+
+if TYPE_CHECKING:
+    from groundstation.missions import Mission
 
 __all__ = ["main", "build_parser"]
 
@@ -54,7 +56,7 @@ def _host_port(text: str) -> tuple[str, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sim-bridge", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="sim-bridge", description=(__doc__ or "").splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     run = sub.add_parser("run", help="run the world and two emulated PX4 autopilots in real time")
     run.add_argument("mission", help="built-in mission name (indoor, outdoor) or TOML path")
@@ -81,25 +83,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load(mission_name: str) -> tuple[Any, EmulatorConfig]:
+def _load(mission_name: str) -> tuple[Mission, EmulatorConfig]:
     from groundstation.missions import load_mission
 
     mission = load_mission(mission_name)
-    return mission, EmulatorConfig.from_dict(mission.raw.get("emulator"))
-
-
-def _make_world(mission: Any, on_ground: bool, seed: int) -> Any:
-    from sim_bridge.physics.world import World
-    from sim_bridge.plant import world_config
-
-    world = World(world_config(mission), seed)
-    yaw = tuple(math.radians(y) for y in mission.start.yaw_deg)
-    world.reset((mission.start.xi1, mission.start.xi2), on_ground=on_ground, yaw=yaw)
-    return world
+    config = EmulatorConfig.from_dict(mission.raw.get("emulator"), source=mission.source)
+    return mission, config
 
 
 def _run(args: argparse.Namespace) -> int:
     from sim_bridge.bridge import Bridge
+    from sim_bridge.plant import make_world
 
     mission, config = _load(args.mission)
     config = config.with_overrides(
@@ -116,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
         on_ground = True
     elif args.hover:
         on_ground = False
-    world = _make_world(mission, on_ground, args.seed)
+    world = make_world(mission, seed=args.seed, on_ground=on_ground)
     bridge = Bridge(
         world, config, on_ground=on_ground, seed=args.seed, realtime_factor=args.realtime_factor
     )
@@ -150,19 +144,17 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _params(args: argparse.Namespace) -> int:
-    from sim_bridge.bridge import hover_thrust
+    from sim_bridge.autopilot import vehicle_param_specs
     from sim_bridge.plant import world_config
-    from sim_bridge.px4_params import default_param_specs
 
     mission, config = _load(args.mission)
     wcfg = world_config(mission)
     for i, vcfg in enumerate(config.vehicles):
-        v = wcfg.vehicles[i]
-        specs = default_param_specs(
-            sysid=vcfg.sysid,
-            hover_thrust=hover_thrust(v.mass, wcfg.g, v.max_thrust, v.thrust_curve),
-            thrust_curve=v.thrust_curve,
+        specs = vehicle_param_specs(
+            wcfg.vehicles[i],
+            g=wcfg.g,
             inner_loop=wcfg.inner_loop,
+            sysid=vcfg.sysid,
             failsafe=config.failsafe,
         )
         print(f"# vehicle {i + 1} (sysid {vcfg.sysid})")

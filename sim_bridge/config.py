@@ -60,13 +60,13 @@ All defaults spelled out::
 
 from __future__ import annotations
 
-import ipaddress
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from sim_bridge.errors import EmulatorConfigError
+from twinlift.px4 import OffboardLossAction
+from twinlift.tables import Table
 
 __all__ = [
     "EmulatorConfig",
@@ -79,85 +79,24 @@ __all__ = [
     "OFFBOARD_LOSS_ACTIONS",
 ]
 
-# name -> PX4 COM_OBL_RC_ACT value
-OFFBOARD_LOSS_ACTIONS = {"position": 0, "land": 4, "hold": 5}
+#: ``offboard_loss_action`` -> PX4 ``COM_OBL_RC_ACT``: the actions the emulator flies.
+OFFBOARD_LOSS_ACTIONS = {
+    "position": OffboardLossAction.POSITION,
+    "land": OffboardLossAction.LAND,
+    "hold": OffboardLossAction.HOLD,
+}
+
+Vec3 = tuple[float, float, float]
 
 
-class _Table:
-    """Typed reads from one TOML table, each error naming its dotted key."""
-
-    def __init__(self, d: Any, where: str, known: set[str]) -> None:
-        if d is None:
-            d = {}
-        if not isinstance(d, Mapping):
-            raise EmulatorConfigError(where, f"expected a table, got {type(d).__name__}")
-        for key in d:
-            if key not in known:
-                raise EmulatorConfigError(
-                    f"{where}.{key}", f"unknown key (known: {', '.join(sorted(known))})"
-                )
-        self.d = d
-        self.where = where
-
-    def key(self, k: str) -> str:
-        return f"{self.where}.{k}"
-
-    def number(
-        self, k: str, default: float, *, minimum: float = -math.inf, maximum: float = math.inf
-    ) -> float:
-        v = self.d.get(k, default)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise EmulatorConfigError(self.key(k), f"expected a number, got {v!r}")
-        v = float(v)
-        if not math.isfinite(v) or not minimum <= v <= maximum:
-            raise EmulatorConfigError(self.key(k), f"{v!r} outside [{minimum:g}, {maximum:g}]")
-        return v
-
-    def integer(self, k: str, default: int, *, minimum: int, maximum: int) -> int:
-        v = self.d.get(k, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise EmulatorConfigError(self.key(k), f"expected an integer, got {v!r}")
-        if not minimum <= v <= maximum:
-            raise EmulatorConfigError(self.key(k), f"{v} outside [{minimum}, {maximum}]")
-        return v
-
-    def boolean(self, k: str, default: bool) -> bool:
-        v = self.d.get(k, default)
-        if not isinstance(v, bool):
-            raise EmulatorConfigError(self.key(k), f"expected true or false, got {v!r}")
-        return v
-
-    def string(self, k: str, default: str) -> str:
-        v = self.d.get(k, default)
-        if not isinstance(v, str):
-            raise EmulatorConfigError(self.key(k), f"expected a string, got {v!r}")
-        return v
-
-    def host(self, k: str, default: str) -> str:
-        v = self.string(k, default)
-        try:
-            ipaddress.IPv4Address(v)
-        except ValueError:
-            raise EmulatorConfigError(self.key(k), f"expected an IPv4 address, got {v!r}") from None
-        return v
-
-    def vector3(self, k: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
-        v = self.d.get(k, default)
-        if (
-            not isinstance(v, list | tuple)
-            or len(v) != 3
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
-            or not all(math.isfinite(x) for x in v)
-        ):
-            raise EmulatorConfigError(self.key(k), f"expected 3 finite numbers, got {v!r}")
-        return (float(v[0]), float(v[1]), float(v[2]))
-
-    def rate(self, k: str, default: float) -> float:
-        return self.number(k, default, minimum=0.0, maximum=1000.0)
+def _vec3(t: Table, name: str, default: Vec3) -> Vec3:
+    x = t.vector(name, 3, default)
+    return x[0], x[1], x[2]
 
 
-def _fields(cls: type) -> set[str]:
-    return set(cls.__dataclass_fields__)
+def _rate(t: Table, name: str, default: float, lo: float = 1.0) -> float:
+    # At most one sample per 1 ms physics step.
+    return t.number(name, default, lo=lo, hi=1000.0, hint=" Hz")
 
 
 @dataclass(frozen=True)
@@ -171,15 +110,17 @@ class VehicleLinkConfig:
     bind_port: int = 0
 
     @classmethod
-    def from_dict(cls, d: Any, where: str, index: int) -> VehicleLinkConfig:
-        t = _Table(d, where, _fields(cls))
-        return cls(
-            sysid=t.integer("sysid", index + 1, minimum=1, maximum=254),
+    def read(cls, t: Table, index: int) -> VehicleLinkConfig:
+        """Vehicle ``index``'s link (sysid ``index + 1``, PX4 SITL's port by default)."""
+        out = cls(
+            sysid=t.integer("sysid", index + 1, lo=1, hi=254),
             gcs_host=t.host("gcs_host", cls.gcs_host),
-            gcs_port=t.integer("gcs_port", 14540 + index, minimum=1, maximum=65535),
+            gcs_port=t.integer("gcs_port", 14540 + index, lo=1, hi=65535),
             bind_host=t.host("bind_host", cls.bind_host),
-            bind_port=t.integer("bind_port", 0, minimum=0, maximum=65535),
+            bind_port=t.integer("bind_port", 0, lo=0, hi=65535),
         )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -196,9 +137,11 @@ class TelemetryConfig:
     global_position_int_hz: float = 10.0
 
     @classmethod
-    def from_dict(cls, d: Any, where: str) -> TelemetryConfig:
-        t = _Table(d, where, _fields(cls))
-        return cls(**{k: t.rate(k, getattr(cls, k)) for k in _fields(cls)})
+    def read(cls, t: Table) -> TelemetryConfig:
+        """The stream rates of table ``t`` (defaults for those it leaves out)."""
+        out = cls(**{f.name: _rate(t, f.name, getattr(cls, f.name), lo=0.0) for f in fields(cls)})
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -209,20 +152,24 @@ class VioConfig:
     latency_s: float = 0.02
     position_noise_m: float = 0.005
     velocity_noise_mps: float = 0.01
-    position_bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    velocity_bias_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_bias_m: Vec3 = (0.0, 0.0, 0.0)
+    velocity_bias_mps: Vec3 = (0.0, 0.0, 0.0)
 
     @classmethod
-    def from_dict(cls, d: Any, where: str) -> VioConfig:
-        t = _Table(d, where, _fields(cls))
-        return cls(
-            rate_hz=t.number("rate_hz", cls.rate_hz, minimum=1.0, maximum=1000.0),
-            latency_s=t.number("latency_s", cls.latency_s, minimum=0.0, maximum=1.0),
-            position_noise_m=t.number("position_noise_m", cls.position_noise_m, minimum=0.0),
-            velocity_noise_mps=t.number("velocity_noise_mps", cls.velocity_noise_mps, minimum=0.0),
-            position_bias_m=t.vector3("position_bias_m", cls.position_bias_m),
-            velocity_bias_mps=t.vector3("velocity_bias_mps", cls.velocity_bias_mps),
+    def read(cls, t: Table) -> VioConfig:
+        """The estimate's model of table ``t`` (defaults for what it leaves out)."""
+        out = cls(
+            rate_hz=_rate(t, "rate_hz", cls.rate_hz),
+            latency_s=t.number("latency_s", cls.latency_s, lo=0.0, hi=1.0, hint=" s"),
+            position_noise_m=t.number("position_noise_m", cls.position_noise_m, lo=0.0, hint=" m"),
+            velocity_noise_mps=t.number(
+                "velocity_noise_mps", cls.velocity_noise_mps, lo=0.0, hint=" m/s"
+            ),
+            position_bias_m=_vec3(t, "position_bias_m", cls.position_bias_m),
+            velocity_bias_mps=_vec3(t, "velocity_bias_mps", cls.velocity_bias_mps),
         )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -240,21 +187,25 @@ class ImuConfig:
     accel_noise_mps2: float = 0.02
 
     @classmethod
-    def from_dict(cls, d: Any, where: str) -> ImuConfig:
-        t = _Table(d, where, _fields(cls))
-        return cls(
+    def read(cls, t: Table) -> ImuConfig:
+        """The cargo IMU of table ``t`` (defaults for what it leaves out)."""
+        out = cls(
             enabled=t.boolean("enabled", cls.enabled),
             link=t.string("link", cls.link),
-            rate_hz=t.number("rate_hz", cls.rate_hz, minimum=1.0, maximum=1000.0),
-            noise_deg=t.number("noise_deg", cls.noise_deg, minimum=0.0, maximum=90.0),
-            bias_deg=t.number("bias_deg", cls.bias_deg, minimum=-90.0, maximum=90.0),
+            rate_hz=_rate(t, "rate_hz", cls.rate_hz),
+            noise_deg=t.number("noise_deg", cls.noise_deg, lo=0.0, hi=90.0, hint=" deg"),
+            bias_deg=t.number("bias_deg", cls.bias_deg, lo=-90.0, hi=90.0, hint=" deg"),
             mounting_offset_deg=t.number(
-                "mounting_offset_deg", cls.mounting_offset_deg, minimum=-90.0, maximum=90.0
+                "mounting_offset_deg", cls.mounting_offset_deg, lo=-90.0, hi=90.0, hint=" deg"
             ),
-            rate_noise_dps=t.number("rate_noise_dps", cls.rate_noise_dps, minimum=0.0),
-            rate_bias_dps=t.number("rate_bias_dps", cls.rate_bias_dps),
-            accel_noise_mps2=t.number("accel_noise_mps2", cls.accel_noise_mps2, minimum=0.0),
+            rate_noise_dps=t.number("rate_noise_dps", cls.rate_noise_dps, lo=0.0, hint=" deg/s"),
+            rate_bias_dps=t.number("rate_bias_dps", cls.rate_bias_dps, hint=" deg/s"),
+            accel_noise_mps2=t.number(
+                "accel_noise_mps2", cls.accel_noise_mps2, lo=0.0, hint=" m/s^2"
+            ),
         )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -267,14 +218,16 @@ class TruthConfig:
     rate_hz: float = 100.0
 
     @classmethod
-    def from_dict(cls, d: Any, where: str) -> TruthConfig:
-        t = _Table(d, where, _fields(cls))
-        return cls(
+    def read(cls, t: Table) -> TruthConfig:
+        """The truth channel of table ``t`` (defaults for what it leaves out)."""
+        out = cls(
             enabled=t.boolean("enabled", cls.enabled),
             host=t.host("host", cls.host),
-            port=t.integer("port", cls.port, minimum=1, maximum=65535),
-            rate_hz=t.number("rate_hz", cls.rate_hz, minimum=1.0, maximum=1000.0),
+            port=t.integer("port", cls.port, lo=1, hi=65535),
+            rate_hz=_rate(t, "rate_hz", cls.rate_hz),
         )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -287,23 +240,21 @@ class FailsafeConfig:
     @property
     def action_code(self) -> int:
         """PX4 ``COM_OBL_RC_ACT`` value of the action."""
-        return OFFBOARD_LOSS_ACTIONS[self.offboard_loss_action]
+        return int(OFFBOARD_LOSS_ACTIONS[self.offboard_loss_action])
 
     @classmethod
-    def from_dict(cls, d: Any, where: str) -> FailsafeConfig:
-        t = _Table(d, where, _fields(cls))
-        action = t.string("offboard_loss_action", cls.offboard_loss_action)
-        if action not in OFFBOARD_LOSS_ACTIONS:
-            raise EmulatorConfigError(
-                t.key("offboard_loss_action"),
-                f"{action!r} is not one of {', '.join(OFFBOARD_LOSS_ACTIONS)}",
-            )
-        return cls(
+    def read(cls, t: Table) -> FailsafeConfig:
+        """The failsafe of table ``t`` (defaults for what it leaves out)."""
+        out = cls(
             offboard_loss_timeout_s=t.number(
-                "offboard_loss_timeout_s", cls.offboard_loss_timeout_s, minimum=0.01, maximum=60.0
+                "offboard_loss_timeout_s", cls.offboard_loss_timeout_s, lo=0.01, hi=60.0, hint=" s"
             ),
-            offboard_loss_action=action,
+            offboard_loss_action=t.choice(
+                "offboard_loss_action", cls.offboard_loss_action, list(OFFBOARD_LOSS_ACTIONS)
+            ),
         )
+        t.done()
+        return out
 
 
 def _default_vehicles() -> tuple[VehicleLinkConfig, VehicleLinkConfig]:
@@ -329,7 +280,9 @@ class EmulatorConfig:
     origin_alt_m: float = 0.0
 
     @classmethod
-    def from_dict(cls, d: Any, where: str = "emulator") -> EmulatorConfig:
+    def from_dict(
+        cls, d: Any, where: str = "emulator", *, source: str | None = None
+    ) -> EmulatorConfig:
         """Validate a parsed ``[emulator]`` table (``None`` or ``{}``: all defaults).
 
         Raises
@@ -337,37 +290,36 @@ class EmulatorConfig:
         EmulatorConfigError
             Naming the dotted key at fault, e.g. ``emulator.imu.noise_deg``.
         """
-        known = {"vehicle1", "vehicle2", "telemetry", "vio", "imu", "truth", "failsafe"}
-        known |= {"params", "origin_lat_deg", "origin_lon_deg", "origin_alt_m"}
-        t = _Table(d, where, known)
-        vehicles = tuple(
-            VehicleLinkConfig.from_dict(t.d.get(f"vehicle{i + 1}"), t.key(f"vehicle{i + 1}"), i)
-            for i in range(2)
-        )
-        if vehicles[0].sysid == vehicles[1].sysid:
-            raise EmulatorConfigError(t.key("vehicle2.sysid"), "both vehicles have the same sysid")
-        params = t.d.get("params", {})
-        if not isinstance(params, Mapping):
-            raise EmulatorConfigError(t.key("params"), "expected a table of NAME = value")
-        for name, value in params.items():
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise EmulatorConfigError(
-                    t.key(f"params.{name}"), f"expected a number, got {value!r}"
-                )
-        return cls(
-            vehicles=vehicles,  # type: ignore[arg-type]
-            telemetry=TelemetryConfig.from_dict(t.d.get("telemetry"), t.key("telemetry")),
-            vio=VioConfig.from_dict(t.d.get("vio"), t.key("vio")),
-            imu=ImuConfig.from_dict(t.d.get("imu"), t.key("imu")),
-            truth=TruthConfig.from_dict(t.d.get("truth"), t.key("truth")),
-            failsafe=FailsafeConfig.from_dict(t.d.get("failsafe"), t.key("failsafe")),
-            params=dict(params),
-            origin_lat_deg=t.number("origin_lat_deg", cls.origin_lat_deg, minimum=-90, maximum=90),
-            origin_lon_deg=t.number(
-                "origin_lon_deg", cls.origin_lon_deg, minimum=-180, maximum=180
+        t = Table(d, where, source, error=EmulatorConfigError)
+        v1 = VehicleLinkConfig.read(t.table("vehicle1"), 0)
+        v2 = VehicleLinkConfig.read(t.table("vehicle2"), 1)
+        if v1.sysid == v2.sysid:
+            raise t.error("vehicle2.sysid", "both vehicles have the same sysid")
+        # Names and ranges are the autopilot's (ParamTable checks them); here only numbers,
+        # kept as written (an integer parameter stays an int).
+        pt = t.table("params")
+        params: dict[str, float] = {}
+        for name in pt.data:
+            pt.number(name)
+            params[name] = pt.get(name)
+        out = cls(
+            vehicles=(v1, v2),
+            telemetry=TelemetryConfig.read(t.table("telemetry")),
+            vio=VioConfig.read(t.table("vio")),
+            imu=ImuConfig.read(t.table("imu")),
+            truth=TruthConfig.read(t.table("truth")),
+            failsafe=FailsafeConfig.read(t.table("failsafe")),
+            params=params,
+            origin_lat_deg=t.number(
+                "origin_lat_deg", cls.origin_lat_deg, lo=-90, hi=90, hint=" deg"
             ),
-            origin_alt_m=t.number("origin_alt_m", cls.origin_alt_m, minimum=-1000, maximum=9000),
+            origin_lon_deg=t.number(
+                "origin_lon_deg", cls.origin_lon_deg, lo=-180, hi=180, hint=" deg"
+            ),
+            origin_alt_m=t.number("origin_alt_m", cls.origin_alt_m, lo=-1000, hi=9000, hint=" m"),
         )
+        t.done()
+        return out
 
     def with_overrides(
         self,
@@ -401,4 +353,4 @@ class EmulatorConfig:
             tr = replace(tr, host=truth[0], port=truth[1])
         if truth_enabled is not None:
             tr = replace(tr, enabled=truth_enabled)
-        return replace(self, vehicles=tuple(vehicles), imu=imu, truth=tr)  # type: ignore[arg-type]
+        return replace(self, vehicles=(vehicles[0], vehicles[1]), imu=imu, truth=tr)

@@ -17,6 +17,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim_bridge.counters import Counters
 from sim_bridge.errors import LinkError
 
 __all__ = ["LinkCounters", "MavlinkUdpLink", "Datagram"]
@@ -29,7 +30,7 @@ _MAX_DATAGRAM = 1200
 
 
 @dataclass
-class LinkCounters:
+class LinkCounters(Counters):
     """What a link has received and sent."""
 
     datagrams: int = 0
@@ -38,9 +39,6 @@ class LinkCounters:
     truncated: int = 0  # datagrams ending in an incomplete frame
     sent: int = 0  # frames
     send_errors: int = 0  # datagrams that could not be sent
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
 
 
 @dataclass(frozen=True)
@@ -90,7 +88,13 @@ class MavlinkUdpLink:
     @property
     def local_address(self) -> tuple[str, int]:
         """The bound address."""
-        return self._sock.getsockname()
+        host, port = self._sock.getsockname()
+        return str(host), int(port)
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has closed the socket."""
+        return self._sock.fileno() == -1
 
     def fileno(self) -> int:
         """For ``select``."""

@@ -11,16 +11,17 @@ otherwise. ``[sensors]`` is the offline simulator's measurement noise.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from groundstation.missions import Mission
 from sim_bridge.errors import EmulatorConfigError
 from sim_bridge.physics.config import WorldConfig
-from sim_bridge.physics.errors import WorldConfigError
+from sim_bridge.physics.world import World
 from twinlift.tables import Table
 
-__all__ = ["SensorNoise", "world_config", "world_table", "sensor_noise"]
+__all__ = ["SensorNoise", "make_world", "sensor_noise", "world_config", "world_table"]
 
 
 def world_table(mission: Mission) -> dict[str, Any]:
@@ -48,10 +49,27 @@ def world_table(mission: Mission) -> dict[str, Any]:
 
 def world_config(mission: Mission) -> WorldConfig:
     """The physics world of ``mission``; a wrong ``[world]`` names the file and the key."""
-    try:
-        return WorldConfig.from_dict(world_table(mission))
-    except WorldConfigError as exc:
-        raise WorldConfigError(exc.key, exc.message, mission.source) from None
+    return WorldConfig.from_dict(world_table(mission), source=mission.source)
+
+
+def make_world(mission: Mission, *, seed: int, on_ground: bool | None = None) -> World:
+    """The world of ``mission`` at its start (``on_ground``: the mission's unless given).
+
+    Parameters
+    ----------
+    mission
+        Its ``[world]`` and ``[start]`` (positions, yaw, on the ground or hovering).
+    seed
+        Seed of the wind gusts.
+    on_ground
+        Start landed (True) or hovering (False); ``None``: as the mission says.
+    """
+    world = World(world_config(mission), seed)
+    start = mission.start
+    landed = start.on_ground if on_ground is None else on_ground
+    yaw = [math.radians(y) for y in start.yaw_deg]
+    world.reset([start.xi1, start.xi2], on_ground=landed, yaw=yaw)
+    return world
 
 
 @dataclass(frozen=True)

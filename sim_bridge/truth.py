@@ -15,7 +15,13 @@ import functools
 import json
 import math
 import socket
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from sim_bridge.errors import SimBridgeError
+
+if TYPE_CHECKING:
+    from sim_bridge.physics import CargoState, VehicleState, World
 
 __all__ = [
     "TRUTH_SCHEMA",
@@ -76,7 +82,7 @@ TRUTH_SCHEMA: dict[str, Any] = {
 }
 
 
-class TruthError(ValueError):
+class TruthError(SimBridgeError, ValueError):
     """A datagram that is not a valid truth record."""
 
 
@@ -85,11 +91,11 @@ def _v(x: Any) -> list[float]:
 
 
 def truth_record(
-    world: Any,
+    world: World,
     seq: int,
     *,
-    vehicles: Any = None,
-    cargo: Any = None,
+    vehicles: Sequence[VehicleState] | None = None,
+    cargo: CargoState | None = None,
     swing: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """The truth record of ``world`` now (see the physics contract).
@@ -168,9 +174,16 @@ class TruthPublisher:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setblocking(False)
 
-    def publish(self, world: Any, **snapshot: Any) -> None:
-        """Send the current truth of ``world`` (``snapshot``: see :func:`truth_record`)."""
-        record = truth_record(world, self._seq, **snapshot)
+    def publish(
+        self,
+        world: World,
+        *,
+        vehicles: Sequence[VehicleState] | None = None,
+        cargo: CargoState | None = None,
+        swing: tuple[float, float] | None = None,
+    ) -> None:
+        """Send the current truth of ``world`` (the snapshots: see :func:`truth_record`)."""
+        record = truth_record(world, self._seq, vehicles=vehicles, cargo=cargo, swing=swing)
         self._seq += 1
         if not all(math.isfinite(x) for x in (record["t"], record["swing_angle"])):
             self.dropped += 1

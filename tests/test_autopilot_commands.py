@@ -8,14 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from support.emulator import AutopilotHarness
 
+from sim_bridge.autopilot.commands import FLOWN_MODES
 from sim_bridge.config import VioConfig
-from sim_bridge.px4 import (
-    FlightMode,
-    MainMode,
-    decode_custom_mode,
-    encode_custom_mode,
-    mode_from_custom,
-)
+from twinlift.px4 import FlightMode, MainMode, decode_custom_mode, encode_custom_mode
 
 ACCEPTED, DENIED, UNSUPPORTED = (
     mavlink.MAV_RESULT_ACCEPTED,
@@ -24,17 +19,27 @@ ACCEPTED, DENIED, UNSUPPORTED = (
 )
 
 
-def test_px4_custom_mode_encoding() -> None:
+def test_px4_custom_mode_encoding_and_the_modes_flown() -> None:
     # PX4: custom_mode = main << 16 | sub << 24
     assert encode_custom_mode(4, 3) == 0x03040000
     assert decode_custom_mode(FlightMode.LAND.custom_mode) == (4, 6)
     assert decode_custom_mode(FlightMode.OFFBOARD.custom_mode) == (6, 0)
-    assert mode_from_custom(4, 3) is FlightMode.HOLD
-    assert mode_from_custom(4, 0) is FlightMode.HOLD
-    assert mode_from_custom(4, 2) is FlightMode.TAKEOFF
-    assert mode_from_custom(6, 0) is FlightMode.OFFBOARD
-    assert mode_from_custom(MainMode.ACRO, 0) is None
-    assert mode_from_custom(4, 5) is None  # RTL is not emulated
+    assert FlightMode.from_main_sub(4, 3) is FlightMode.HOLD
+    assert FlightMode.from_main_sub(4, 0) is FlightMode.HOLD
+    assert FlightMode.from_main_sub(4, 2) is FlightMode.TAKEOFF
+    assert FlightMode.from_main_sub(6, 0) is FlightMode.OFFBOARD
+    assert FlightMode.from_main_sub(3, 0) is FlightMode.POSCTL
+    # Modes PX4 has and the emulator does not fly.
+    assert FlightMode.from_main_sub(MainMode.ACRO, 0) not in FLOWN_MODES
+    assert FlightMode.from_main_sub(4, 5) not in FLOWN_MODES  # RTL
+    assert FlightMode.from_main_sub(9, 0) is FlightMode.UNKNOWN
+    assert {
+        FlightMode.HOLD,
+        FlightMode.POSCTL,
+        FlightMode.TAKEOFF,
+        FlightMode.LAND,
+        FlightMode.OFFBOARD,
+    } == FLOWN_MODES
     with pytest.raises(ValueError):
         encode_custom_mode(256, 0)
 

@@ -10,8 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from support.emulator import AutopilotHarness
 
 from groundstation.core.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
-from sim_bridge.offboard import SetpointStream, Verdict, check_attitude_target
-from sim_bridge.px4 import FlightMode
+from sim_bridge.autopilot.setpoints import SetpointStream, Verdict, check_attitude_target
+from twinlift.px4 import FlightMode
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)  # NED/FRD identity: level, facing north
 

@@ -10,8 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from support.emulator import AutopilotHarness
 
 from groundstation.core.frames import euler_from_quat_ned, q_enu_flu_to_ned_frd, quat_from_euler_ned
-from sim_bridge.errors import ParamError
-from sim_bridge.params import (
+from sim_bridge.autopilot.params import (
     PARAM_TYPE_FLOAT,
     PARAM_TYPE_INT32,
     ParamSpec,
@@ -19,6 +18,7 @@ from sim_bridge.params import (
     decode_param_value,
     encode_param_value,
 )
+from sim_bridge.errors import ParamError
 
 
 def test_table_checks_values() -> None:
@@ -161,4 +161,14 @@ def test_a_gain_the_world_refuses_in_the_mission_is_a_config_error() -> None:
     bridge = Bridge(World(), cfg.with_overrides(gcs_ports=(9, 9)), on_ground=False)
     with pytest.raises(EmulatorConfigError, match="emulator.params.*MC_ROLLRATE_P"), bridge:
         pass
-    assert all(link._sock.fileno() == -1 for link in bridge.links)  # closed on the error
+    assert all(link.closed for link in bridge.links)  # closed on the error
+
+
+def test_every_position_gain_has_its_parameter() -> None:
+    from dataclasses import fields
+
+    from sim_bridge.autopilot.position_control import PositionGains
+    from sim_bridge.autopilot.px4_params import POSITION_PARAMS
+
+    gains = sorted(f.name for f in fields(PositionGains))
+    assert gains == sorted(field for field, *_ in POSITION_PARAMS.values())

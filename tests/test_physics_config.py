@@ -7,6 +7,7 @@ import math
 import pytest
 
 from sim_bridge.physics import (
+    CargoConfig,
     WorldConfig,
     WorldConfigError,
     command_from_thrust,
@@ -59,33 +60,71 @@ def test_round_trip_through_plain_dict():
 
 
 @pytest.mark.parametrize(
-    ("d", "key"),
+    ("d", "key", "problem"),
     [
-        ({"cargo": {"mass": 0.0}}, "world.cargo.mass"),
-        ({"cargo": {"mass": -0.43}}, "world.cargo.mass"),
-        ({"cables": [{"length": 1.68}, {"length": -1.0}]}, "world.cables[1].length"),
-        ({"vehicles": [{"mass": 0}, {}]}, "world.vehicles[0].mass"),
-        ({"vehicles": [{}, {"inertia": [0.02, "x", 0.03]}]}, "world.vehicles[1].inertia[1]"),
-        ({"vehicles": [{}]}, "world.vehicles"),
-        ({"cargo": {"weight": 1.0}}, "world.cargo.weight"),
-        ({"gravity": 9.8}, "world.gravity"),
-        ({"wind": {"mean": [1.0, 2.0]}}, "world.wind.mean"),
-        ({"wind": {"gust_std": [-1.0, 0.0, 0.0]}}, "world.wind.gust_std[0]"),
-        ({"drag": {"enabled": "yes"}}, "world.drag.enabled"),
-        ({"dt": "fast"}, "world.dt"),
-        ({"dt": 0.05}, "world.dt"),
-        ({"g": float("nan")}, "world.g"),
-        ({"cargo": 0.43}, "world.cargo"),
-        ({"motors": {"time_constant": 0.0}}, "world.motors.time_constant"),
-        ({"vehicles": [{"thrust_curve": 1.5}, {}]}, "world.vehicles[0].thrust_curve"),
+        ({"cargo": {"mass": 0.0}}, "world.cargo.mass", "must be positive, got 0"),
+        ({"cargo": {"mass": -0.43}}, "world.cargo.mass", "must be positive, got -0.43"),
+        (
+            {"cables": [{"length": 1.68}, {"length": -1.0}]},
+            "world.cables[1].length",
+            "must be positive",
+        ),
+        ({"vehicles": [{"mass": 0}, {}]}, "world.vehicles[0].mass", "must be positive"),
+        (
+            {"vehicles": [{}, {"inertia": [0.02, "x", 0.03]}]},
+            "world.vehicles[1].inertia[1]",
+            "must be a finite number, got 'x'",
+        ),
+        ({"vehicles": [{}]}, "world.vehicles", "must be a list of 2 tables, got 1"),
+        ({"vehicles": {"mass": 1.0}}, "world.vehicles", "must be a list of tables"),
+        ({"cargo": {"weight": 1.0}}, "world.cargo.weight", "unknown key"),
+        ({"cargo": {"mas": 1.0}}, "world.cargo.mas", "unknown key (did you mean 'mass'?)"),
+        ({"gravity": 9.8}, "world.gravity", "unknown key"),
+        ({"wind": {"mean": [1.0, 2.0]}}, "world.wind.mean", "must be a list of 3 numbers"),
+        (
+            {"wind": {"gust_std": [-1.0, 0.0, 0.0]}},
+            "world.wind.gust_std[0]",
+            "-1 is outside the allowed range [0, inf]",
+        ),
+        ({"drag": {"enabled": "yes"}}, "world.drag.enabled", "must be true or false, got 'yes'"),
+        ({"dt": "fast"}, "world.dt", "must be a number, got 'fast'"),
+        ({"dt": 0.05}, "world.dt", "0.05 is outside the allowed range [0, 0.01] s"),
+        ({"g": float("nan")}, "world.g", "must be finite"),
+        ({"cargo": 0.43}, "world.cargo", "must be a table, got float"),
+        ({"motors": {"time_constant": 0.0}}, "world.motors.time_constant", "must be positive"),
+        (
+            {"vehicles": [{"thrust_curve": 1.5}, {}]},
+            "world.vehicles[0].thrust_curve",
+            "1.5 is outside the allowed range [0, 1]",
+        ),
+        (
+            {"inner_loop": {"rate_p": [24.0, 0.0, 12.0]}},
+            "world.inner_loop.rate_p[1]",
+            "must be positive",
+        ),
     ],
 )
-def test_errors_name_the_dotted_key(d, key):
+def test_errors_name_the_dotted_key_and_the_problem(d, key, problem):
     with pytest.raises(WorldConfigError) as info:
         WorldConfig.from_dict(d)
     assert info.value.key == key
-    assert str(info.value).startswith(key + ":")
+    assert problem in info.value.message, info.value.message
+    assert str(info.value) == f"{key}: {info.value.message}"
     assert isinstance(info.value, ValueError)
+
+
+def test_a_config_built_in_python_is_checked_by_the_same_reader():
+    with pytest.raises(WorldConfigError) as info:
+        WorldConfig(dt=0.5)
+    assert info.value.key == "world.dt" and "outside the allowed range" in info.value.message
+    with pytest.raises(WorldConfigError, match=r"world\.cargo\.mass: must be positive"):
+        WorldConfig(cargo=CargoConfig(mass=-1.0))
+
+
+def test_errors_name_the_file_when_told():
+    with pytest.raises(WorldConfigError) as info:
+        WorldConfig.from_dict({"cargo": {"mass": -1}}, source="m.toml")
+    assert str(info.value) == "m.toml: world.cargo.mass: must be positive, got -1"
 
 
 def test_error_prefix_follows_the_caller():

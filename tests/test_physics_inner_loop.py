@@ -27,7 +27,7 @@ def _step_response(axis: int, angle_deg: float, seconds: float) -> tuple[np.ndar
     dq[0] = math.cos(half)
     dq[1 + axis] = math.sin(half)
     q_sp = quat_multiply(q0, dq)  # a step about the body axis
-    world.set_command(0, q_sp, world._cmd_s[0])
+    world.set_command(0, q_sp, world.command(0)[1])
     progress = []
     for _ in range(int(round(seconds / world.dt))):
         world.step()
@@ -64,7 +64,7 @@ def _peak_roll_rate(max_rate: float) -> tuple[float, float]:
     world.reset(START)
     q0 = world.vehicles[0].attitude
     q_sp = quat_multiply(q0, np.array([math.cos(0.5), math.sin(0.5), 0.0, 0.0]))  # 57 deg roll
-    world.set_command(0, q_sp, world._cmd_s[0])
+    world.set_command(0, q_sp, world.command(0)[1])
     peak = 0.0
     for _ in range(800):
         world.step()
@@ -109,4 +109,4 @@ def test_landed_vehicle_stays_level_whatever_the_attitude_command():
     assert np.allclose(v.attitude, [1.0, 0.0, 0.0, 0.0])
     assert np.array_equal(v.body_rates, np.zeros(3))
     # Integrators stay frozen on the ground (no windup before take-off).
-    assert world._loops[0].integral == (0.0, 0.0, 0.0)
+    assert world.inner_loop_integral(0) == (0.0, 0.0, 0.0)

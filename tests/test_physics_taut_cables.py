@@ -139,7 +139,7 @@ def test_inner_loop_with_changing_commands_keeps_tensions_continuous():
     # every 10 ms around the hover command, motors lagging, both cables taut throughout.
     world = _swung_world(20.0)
     q0 = [v.attitude.copy() for v in world.vehicles]
-    s0 = [world._cmd_s[0], world._cmd_s[1]]  # the hover command reset() chose
+    s0 = [world.command(0)[1], world.command(1)[1]]  # the hover command reset() chose
     rng = np.random.default_rng(11)
 
     def command(tick: int) -> None:

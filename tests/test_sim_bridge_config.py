@@ -39,27 +39,89 @@ def test_full_table() -> None:
 
 
 @pytest.mark.parametrize(
-    ("table", "key"),
+    ("table", "key", "problem"),
     [
-        ({"imu": {"noise_dgr": 1.0}}, "emulator.imu.noise_dgr"),
-        ({"imu": {"noise_deg": "lots"}}, "emulator.imu.noise_deg"),
-        ({"imu": {"noise_deg": -1.0}}, "emulator.imu.noise_deg"),
-        ({"vehicle1": {"gcs_port": 70000}}, "emulator.vehicle1.gcs_port"),
-        ({"vehicle2": {"gcs_host": "localhost"}}, "emulator.vehicle2.gcs_host"),
-        ({"vehicle2": {"sysid": 1}}, "emulator.vehicle2.sysid"),
-        ({"vio": {"position_bias_m": [0, 0]}}, "emulator.vio.position_bias_m"),
-        ({"failsafe": {"offboard_loss_action": "rtl"}}, "emulator.failsafe.offboard_loss_action"),
-        ({"truth": {"enabled": "yes"}}, "emulator.truth.enabled"),
-        ({"params": {"MPC_XY_P": "fast"}}, "emulator.params.MPC_XY_P"),
-        ({"vehicle3": {}}, "emulator.vehicle3"),
-        ({"telemetry": 5}, "emulator.telemetry"),
+        (
+            {"imu": {"noise_dgr": 1.0}},
+            "emulator.imu.noise_dgr",
+            "unknown key (did you mean 'noise_deg'?)",
+        ),
+        ({"imu": {"noise_deg": "lots"}}, "emulator.imu.noise_deg", "must be a number, got 'lots'"),
+        (
+            {"imu": {"noise_deg": -1.0}},
+            "emulator.imu.noise_deg",
+            "-1 is outside the allowed range [0, 90] deg",
+        ),
+        (
+            {"vehicle1": {"gcs_port": 70000}},
+            "emulator.vehicle1.gcs_port",
+            "70000 is outside the allowed range [1, 65535]",
+        ),
+        (
+            {"vehicle2": {"gcs_host": "localhost"}},
+            "emulator.vehicle2.gcs_host",
+            "must be an IPv4 address",
+        ),
+        (
+            {"vehicle2": {"sysid": 1}},
+            "emulator.vehicle2.sysid",
+            "both vehicles have the same sysid",
+        ),
+        (
+            {"vio": {"position_bias_m": [0, 0]}},
+            "emulator.vio.position_bias_m",
+            "must be a list of 3 numbers",
+        ),
+        (
+            {"vio": {"rate_hz": 0.5}},
+            "emulator.vio.rate_hz",
+            "0.5 is outside the allowed range [1, 1000] Hz",
+        ),
+        (
+            {"failsafe": {"offboard_loss_action": "rtl"}},
+            "emulator.failsafe.offboard_loss_action",
+            "must be one of position, land, hold, got 'rtl'",
+        ),
+        (
+            {"truth": {"enabled": "yes"}},
+            "emulator.truth.enabled",
+            "must be true or false, got 'yes'",
+        ),
+        (
+            {"params": {"MPC_XY_P": "fast"}},
+            "emulator.params.MPC_XY_P",
+            "must be a number, got 'fast'",
+        ),
+        ({"params": 3}, "emulator.params", "must be a table, got int"),
+        ({"vehicle3": {}}, "emulator.vehicle3", "unknown key (did you mean 'vehicle"),
+        ({"telemetry": 5}, "emulator.telemetry", "must be a table, got int"),
     ],
 )
-def test_errors_name_the_dotted_key(table, key) -> None:
+def test_errors_name_the_dotted_key_and_the_problem(table, key, problem) -> None:
     with pytest.raises(EmulatorConfigError) as e:
         EmulatorConfig.from_dict(table)
     assert e.value.key == key
-    assert str(e.value).startswith(key + ":")
+    assert problem in e.value.message, e.value.message
+    assert str(e.value) == f"{key}: {e.value.message}"
+
+
+def test_errors_name_the_file_when_told() -> None:
+    with pytest.raises(EmulatorConfigError) as e:
+        EmulatorConfig.from_dict({"imu": {"rate": 5}}, source="m.toml")
+    assert str(e.value).startswith(
+        "m.toml: emulator.imu.rate: unknown key (did you mean 'rate_hz'?)"
+    )
+
+
+def test_integer_parameters_stay_integers() -> None:
+    # ``sim-bridge config`` prints them as written.
+    assert EmulatorConfig.from_dict({"params": {"COM_OBL_RC_ACT": 4}}).params == {
+        "COM_OBL_RC_ACT": 4
+    }
+    assert (
+        type(EmulatorConfig.from_dict({"params": {"COM_OBL_RC_ACT": 4}}).params["COM_OBL_RC_ACT"])
+        is int
+    )
 
 
 def test_command_line_overrides() -> None:

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
-from support.emulator import EmulatorProcess, free_udp_ports
+from support.emulator import EmulatorProcess
+
+from twinlift.procs import free_udp_ports
 
 pytestmark = pytest.mark.timeout(90)
 

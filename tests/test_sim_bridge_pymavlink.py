@@ -17,8 +17,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from support.emulator import EmulatorProcess
 
-from sim_bridge.params import decode_param_value
-from sim_bridge.px4 import FlightMode, decode_custom_mode
+from sim_bridge.autopilot.params import decode_param_value
+from twinlift.px4 import FlightMode, decode_custom_mode
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -33,6 +33,7 @@ Extensions (beyond the contract above)
 last step: an IMU emulator subtracts gravity and rotates into the body);
 ``world.set_inner_loop_gain(i, name, axis, value)`` / ``world.inner_loop_gain(i, name,
 axis)`` (one ``InnerLoopConfig`` gain, e.g. ``"rate_p"``, of axis 0..2, validated);
+``world.command(i)`` -> ``(attitude, thrust)`` held; ``world.inner_loop_integral(i)``;
 ``world.cable_slack`` -> ``(bool, bool)``; ``world.ground_forces``;
 ``world.wind`` (current wind vector); ``world.rest_cargo_position(xi1, xi2)``;
 ``world.set_state(positions, velocities, cargo_position, cargo_velocity, *,
@@ -40,8 +41,14 @@ attitudes=None, body_rates=None)``; ``thrust_from_command`` /
 ``command_from_thrust`` (the thrust curve); ``swing_angle_and_rate`` (pure).
 
 Configuration: ``WorldConfig.from_dict(d)`` takes the mission's ``[world]``
-table (partial; ``vehicles`` and ``cables`` are lists of two tables) and
-raises ``WorldConfigError`` (a ``ValueError``) naming the dotted key.
+table (partial; ``vehicles`` and ``cables`` are lists of two tables), read with
+:class:`twinlift.tables.Table`, and raises ``WorldConfigError`` (a ``ValueError``)
+naming the dotted key.
+
+Parts: :mod:`.world` (the state and the integrator), :mod:`.quadrotor` (one
+vehicle's inner loop, motors, rotation and drag), :mod:`.solver` (cables and
+ground as unilateral constraints), :mod:`.equilibrium` (initial states),
+:mod:`.wind`, :mod:`.swing`, :mod:`.config`.
 Errors: ``PhysicsError`` > ``WorldConfigError``, ``WorldStateError`` (bad
 input to the world), ``WorldDivergedError``, ``SwingAngleUndefinedError``.
 """

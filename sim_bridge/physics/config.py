@@ -66,13 +66,12 @@ Ground
 
 from __future__ import annotations
 
-import math
-import typing
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, TypeVar
 
 from sim_bridge.physics.errors import WorldConfigError
+from twinlift.tables import Table
 
 __all__ = [
     "CableConfig",
@@ -88,16 +87,18 @@ __all__ = [
 ]
 
 Vec3 = tuple[float, float, float]
+C = TypeVar("C")
 
 
-def _positive(key: str, value: float) -> None:
-    if not value > 0.0:
-        raise WorldConfigError(key, f"must be > 0, got {value!r}")
+def _vec3(
+    t: Table, name: str, default: Vec3, *, positive: bool = False, lo: float | None = None
+) -> Vec3:
+    x = t.vector(name, 3, default, positive=positive, lo=lo)
+    return x[0], x[1], x[2]
 
 
-def _non_negative(key: str, value: float) -> None:
-    if not value >= 0.0:
-        raise WorldConfigError(key, f"must be >= 0, got {value!r}")
+# Each config reads itself from a Table: the one place its types and ranges are written.
+# WorldConfig.validate reads a config built in Python through the same readers.
 
 
 @dataclass(frozen=True)
@@ -111,18 +112,19 @@ class VehicleConfig:
     max_torque: Vec3 = (3.3, 3.3, 0.34)  #: N m, body FLU, at half collective thrust
     gear_height: float = 0.10  #: m, centre of mass above the ground when landed
 
-    def validate(self, key: str) -> None:
-        _positive(f"{key}.mass", self.mass)
-        for j, v in enumerate(self.inertia):
-            _positive(f"{key}.inertia[{j}]", v)
-        for j, v in enumerate(self.max_torque):
-            _positive(f"{key}.max_torque[{j}]", v)
-        _positive(f"{key}.max_thrust", self.max_thrust)
-        if not 0.0 <= self.thrust_curve <= 1.0:
-            raise WorldConfigError(
-                f"{key}.thrust_curve", f"must be in [0, 1], got {self.thrust_curve!r}"
-            )
-        _non_negative(f"{key}.gear_height", self.gear_height)
+    @classmethod
+    def read(cls, t: Table, default: VehicleConfig) -> VehicleConfig:
+        """The vehicle of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(
+            mass=t.positive("mass", default.mass, hint=" kg"),
+            inertia=_vec3(t, "inertia", default.inertia, positive=True),
+            max_thrust=t.positive("max_thrust", default.max_thrust, hint=" N"),
+            thrust_curve=t.number("thrust_curve", default.thrust_curve, lo=0.0, hi=1.0),
+            max_torque=_vec3(t, "max_torque", default.max_torque, positive=True),
+            gear_height=t.number("gear_height", default.gear_height, lo=0.0, hint=" m"),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -132,9 +134,15 @@ class CargoConfig:
     mass: float = 0.43  #: kg
     contact_height: float = 0.05  #: m, attachment point above the ground when resting
 
-    def validate(self, key: str) -> None:
-        _positive(f"{key}.mass", self.mass)
-        _non_negative(f"{key}.contact_height", self.contact_height)
+    @classmethod
+    def read(cls, t: Table, default: CargoConfig) -> CargoConfig:
+        """The cargo of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(
+            mass=t.positive("mass", default.mass, hint=" kg"),
+            contact_height=t.number("contact_height", default.contact_height, lo=0.0, hint=" m"),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -143,8 +151,12 @@ class CableConfig:
 
     length: float = 1.68  #: m
 
-    def validate(self, key: str) -> None:
-        _positive(f"{key}.length", self.length)
+    @classmethod
+    def read(cls, t: Table, default: CableConfig) -> CableConfig:
+        """The cable of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(length=t.positive("length", default.length, hint=" m"))
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -157,12 +169,18 @@ class DragConfig:
     vehicle_cd_area: Vec3 = (0.04, 0.04, 0.10)  #: m^2, Cd * A per world axis
     cargo_cd_area: float = 0.024  #: m^2
 
-    def validate(self, key: str) -> None:
-        _positive(f"{key}.air_density", self.air_density)
-        for name in ("rotor_drag", "vehicle_cd_area"):
-            for j, v in enumerate(getattr(self, name)):
-                _non_negative(f"{key}.{name}[{j}]", v)
-        _non_negative(f"{key}.cargo_cd_area", self.cargo_cd_area)
+    @classmethod
+    def read(cls, t: Table, default: DragConfig) -> DragConfig:
+        """The drag of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(
+            enabled=t.boolean("enabled", default.enabled),
+            air_density=t.positive("air_density", default.air_density, hint=" kg/m^3"),
+            rotor_drag=_vec3(t, "rotor_drag", default.rotor_drag, lo=0.0),
+            vehicle_cd_area=_vec3(t, "vehicle_cd_area", default.vehicle_cd_area, lo=0.0),
+            cargo_cd_area=t.number("cargo_cd_area", default.cargo_cd_area, lo=0.0, hint=" m^2"),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -173,11 +191,18 @@ class WindConfig:
     gust_std: Vec3 = (0.0, 0.0, 0.0)  #: m/s, stationary standard deviation
     gust_time_constant: Vec3 = (3.0, 3.0, 0.4)  #: s
 
-    def validate(self, key: str) -> None:
-        for j, v in enumerate(self.gust_std):
-            _non_negative(f"{key}.gust_std[{j}]", v)
-        for j, v in enumerate(self.gust_time_constant):
-            _positive(f"{key}.gust_time_constant[{j}]", v)
+    @classmethod
+    def read(cls, t: Table, default: WindConfig) -> WindConfig:
+        """The wind of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(
+            mean=_vec3(t, "mean", default.mean),
+            gust_std=_vec3(t, "gust_std", default.gust_std, lo=0.0),
+            gust_time_constant=_vec3(
+                t, "gust_time_constant", default.gust_time_constant, positive=True
+            ),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -188,8 +213,16 @@ class GroundConfig:
     z: float = 0.0  #: m, height of the ground in the world frame
     friction: float = 0.8  #: Coulomb coefficient
 
-    def validate(self, key: str) -> None:
-        _non_negative(f"{key}.friction", self.friction)
+    @classmethod
+    def read(cls, t: Table, default: GroundConfig) -> GroundConfig:
+        """The ground of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(
+            enabled=t.boolean("enabled", default.enabled),
+            z=t.number("z", default.z, hint=" m"),
+            friction=t.number("friction", default.friction, lo=0.0),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -203,13 +236,22 @@ class InnerLoopConfig:
     max_rate: Vec3 = (3.84, 3.84, 3.49)  #: rad/s (220, 220, 200 deg/s)
     rate_integrator_limit: Vec3 = (0.3, 0.3, 0.3)  #: integral term bound, fraction of max_torque
 
-    def validate(self, key: str) -> None:
-        for name in ("attitude_p", "rate_p", "max_rate"):
-            for j, v in enumerate(getattr(self, name)):
-                _positive(f"{key}.{name}[{j}]", v)
-        for name in ("rate_i", "rate_d", "rate_integrator_limit"):
-            for j, v in enumerate(getattr(self, name)):
-                _non_negative(f"{key}.{name}[{j}]", v)
+    @classmethod
+    def read(cls, t: Table, default: InnerLoopConfig) -> InnerLoopConfig:
+        """The inner loop of table ``t``; what it leaves out comes from ``default``."""
+        d = default
+        out = cls(
+            attitude_p=_vec3(t, "attitude_p", d.attitude_p, positive=True),
+            rate_p=_vec3(t, "rate_p", d.rate_p, positive=True),
+            rate_i=_vec3(t, "rate_i", d.rate_i, lo=0.0),
+            rate_d=_vec3(t, "rate_d", d.rate_d, lo=0.0),
+            max_rate=_vec3(t, "max_rate", d.max_rate, positive=True),
+            rate_integrator_limit=_vec3(
+                t, "rate_integrator_limit", d.rate_integrator_limit, lo=0.0
+            ),
+        )
+        t.done()
+        return out
 
 
 @dataclass(frozen=True)
@@ -218,8 +260,12 @@ class MotorConfig:
 
     time_constant: float = 0.035  #: s
 
-    def validate(self, key: str) -> None:
-        _positive(f"{key}.time_constant", self.time_constant)
+    @classmethod
+    def read(cls, t: Table, default: MotorConfig) -> MotorConfig:
+        """The motors of table ``t``; what it leaves out comes from ``default``."""
+        out = cls(time_constant=t.positive("time_constant", default.time_constant, hint=" s"))
+        t.done()
+        return out
 
 
 def _default_vehicles() -> tuple[VehicleConfig, VehicleConfig]:
@@ -228,6 +274,34 @@ def _default_vehicles() -> tuple[VehicleConfig, VehicleConfig]:
 
 def _default_cables() -> tuple[CableConfig, CableConfig]:
     return (CableConfig(length=1.68), CableConfig(length=1.71))
+
+
+def _pair(t: Table, name: str, default: tuple[C, C], read: Callable[[Table, C], C]) -> tuple[C, C]:
+    # Each entry starts from the default of its own slot (cable 2 is 1.71 m, not 1.68 m).
+    entries = t.tables(name, [{}, {}])
+    if len(entries) != 2:
+        raise t.error(name, f"must be a list of 2 tables, got {len(entries)}")
+    return read(entries[0], default[0]), read(entries[1], default[1])
+
+
+def _read_world(t: Table) -> dict[str, Any]:
+    """The fields of a :class:`WorldConfig` read from ``t`` (defaults for what it leaves out)."""
+    fields_ = {
+        "dt": t.positive(
+            "dt", WorldConfig.dt, lo=0.0, hi=0.01, hint=" s (the inner loop needs <= 10 ms)"
+        ),
+        "g": t.positive("g", WorldConfig.g, hint=" m/s^2"),
+        "vehicles": _pair(t, "vehicles", _default_vehicles(), VehicleConfig.read),
+        "cargo": CargoConfig.read(t.table("cargo"), CargoConfig()),
+        "cables": _pair(t, "cables", _default_cables(), CableConfig.read),
+        "drag": DragConfig.read(t.table("drag"), DragConfig()),
+        "wind": WindConfig.read(t.table("wind"), WindConfig()),
+        "ground": GroundConfig.read(t.table("ground"), GroundConfig()),
+        "inner_loop": InnerLoopConfig.read(t.table("inner_loop"), InnerLoopConfig()),
+        "motors": MotorConfig.read(t.table("motors"), MotorConfig()),
+    }
+    t.done()
+    return fields_
 
 
 @dataclass(frozen=True)
@@ -260,34 +334,17 @@ class WorldConfig:
         self.validate("world")
 
     def validate(self, key: str = "world") -> None:
-        """Check ranges; raise :class:`WorldConfigError` naming the dotted key."""
-        _positive(f"{key}.dt", self.dt)
-        if self.dt > 0.01:
-            raise WorldConfigError(
-                f"{key}.dt", f"must be <= 0.01 s for a stable inner loop, got {self.dt!r}"
-            )
-        _positive(f"{key}.g", self.g)
-        if len(self.vehicles) != 2:
-            raise WorldConfigError(
-                f"{key}.vehicles", f"needs exactly 2 entries, got {len(self.vehicles)}"
-            )
-        if len(self.cables) != 2:
-            raise WorldConfigError(
-                f"{key}.cables", f"needs exactly 2 entries, got {len(self.cables)}"
-            )
-        for i, v in enumerate(self.vehicles):
-            v.validate(f"{key}.vehicles[{i}]")
-        for i, c in enumerate(self.cables):
-            c.validate(f"{key}.cables[{i}]")
-        self.cargo.validate(f"{key}.cargo")
-        self.drag.validate(f"{key}.drag")
-        self.wind.validate(f"{key}.wind")
-        self.ground.validate(f"{key}.ground")
-        self.inner_loop.validate(f"{key}.inner_loop")
-        self.motors.validate(f"{key}.motors")
+        """Check types and ranges; raise :class:`WorldConfigError` naming the dotted key."""
+        _read_world(Table(self.to_dict(), key, error=WorldConfigError))
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any] | None = None, *, key: str = "world") -> WorldConfig:
+    def from_dict(
+        cls,
+        d: Mapping[str, Any] | None = None,
+        *,
+        key: str = "world",
+        source: str | None = None,
+    ) -> WorldConfig:
         """Build a config from a partial, TOML-shaped mapping; defaults fill the rest.
 
         Parameters
@@ -298,6 +355,8 @@ class WorldConfig:
             partial tables.
         key
             Prefix of the dotted keys in error messages.
+        source
+            Where ``d`` came from (a file), for error messages.
 
         Raises
         ------
@@ -305,78 +364,18 @@ class WorldConfig:
             For an unknown key, a value of the wrong type or out of range; the
             message names the dotted key, e.g. ``world.cargo.mass``.
         """
-        return _build(cls, {} if d is None else d, key, cls())
+        return cls(**_read_world(Table(d, key, source, error=WorldConfigError)))
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain TOML-compatible data (lists for tuples)."""
-        return _to_plain(self)
+        plain = _to_plain(self)
+        assert isinstance(plain, dict)
+        return plain
 
 
-T = TypeVar("T")
-
-
-def _to_plain(value: Any) -> Any:
-    if is_dataclass(value):
+def _to_plain(value: object) -> object:
+    if is_dataclass(value) and not isinstance(value, type):
         return {f.name: _to_plain(getattr(value, f.name)) for f in fields(value)}
     if isinstance(value, tuple):
         return [_to_plain(v) for v in value]
     return value
-
-
-def _build(cls: type[T], d: Any, key: str, default: T) -> T:
-    if not isinstance(d, Mapping):
-        raise WorldConfigError(key, f"must be a table, got {type(d).__name__}")
-    hints = typing.get_type_hints(cls)
-    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-    for name in d:
-        if name not in known:
-            raise WorldConfigError(
-                f"{key}.{name}", f"unknown key (known: {', '.join(sorted(known))})"
-            )
-    kwargs: dict[str, Any] = {}
-    for f in fields(cls):  # type: ignore[arg-type]
-        if f.name in d:
-            kwargs[f.name] = _convert(
-                hints[f.name], d[f.name], f"{key}.{f.name}", getattr(default, f.name)
-            )
-    if cls is WorldConfig:
-        return _world(kwargs, key)  # type: ignore[return-value]
-    # Start from the default of this slot (cable 2 defaults to 1.71 m, not 1.68 m).
-    return replace(default, **kwargs) if default is not None else cls(**kwargs)
-
-
-def _world(kwargs: dict[str, Any], key: str) -> Any:
-    # WorldConfig validates itself with the "world" prefix; re-run with the caller's prefix.
-    try:
-        return WorldConfig(**kwargs)
-    except WorldConfigError as exc:
-        if key != "world" and exc.key.startswith("world"):
-            raise WorldConfigError(key + exc.key[len("world") :], exc.message) from None
-        raise
-
-
-def _convert(hint: Any, value: Any, key: str, default: Any) -> Any:
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise WorldConfigError(key, f"must be true or false, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise WorldConfigError(key, f"must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise WorldConfigError(key, f"must be finite, got {value!r}")
-        return float(value)
-    if is_dataclass(hint):
-        return _build(hint, value, key, default)
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (list, tuple)):
-            raise WorldConfigError(key, f"must be a list of {len(args)}, got {value!r}")
-        if len(value) != len(args):
-            raise WorldConfigError(key, f"must have {len(args)} entries, got {len(value)}")
-        return tuple(
-            _convert(a, v, f"{key}[{j}]", default[j] if default is not None else None)
-            for j, (a, v) in enumerate(zip(args, value, strict=True))
-        )
-    raise WorldConfigError(key, f"unsupported field type {hint!r}")  # pragma: no cover

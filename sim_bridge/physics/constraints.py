@@ -143,8 +143,8 @@ def accelerations(
             along = nx * ux + ny * uy + nz * uz
             c[j] -= (ux * ux + uy * uy + uz * uz - along * along) / dist
     if bias is not None:
-        for j, b in enumerate(bias):
-            c[j] += b
+        for j, gap_rate in enumerate(bias):
+            c[j] += gap_rate
     lam, mask = solve_lcp(inverse_mass_matrix(rows, im), c, warm.get(ids))
     warm[ids] = mask
     apply_impulses(rows, lam, acc, im)

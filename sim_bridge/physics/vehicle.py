@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 
 from sim_bridge.physics.config import InnerLoopConfig, VehicleConfig
+from sim_bridge.physics.errors import WorldStateError
 
-__all__ = ["InnerLoop", "command_from_thrust", "thrust_from_command"]
+__all__ = ["InnerLoop", "check_gain", "command_from_thrust", "thrust_from_command"]
 
 
 def thrust_from_command(s: float, max_thrust: float, curve: float) -> float:
@@ -96,7 +97,7 @@ class InnerLoop:
         return float(getattr(self, self.GAINS[name])[axis])
 
     def set_gain(self, name: str, axis: int, value: float) -> None:
-        """Replace one gain (unchecked: :meth:`World.set_inner_loop_gain` validates)."""
+        """Replace one gain (unchecked: :func:`check_gain` validates)."""
         slot = self.GAINS[name]
         gains = list(getattr(self, slot))
         gains[axis] = value
@@ -179,3 +180,27 @@ class InnerLoop:
             tau = inertia * (kp * e + integral[j] - kd * (rates[j] - last[j]) / dt)
             out.append(mt if tau > mt else (-mt if tau < -mt else tau))
         return out[0], out[1], out[2]
+
+
+def check_gain(name: str, axis: int, value: float, where: str) -> float:
+    """``value`` as gain ``name`` of ``axis``, else :class:`WorldStateError` naming ``where``.
+
+    ``name`` is one of :attr:`InnerLoop.GAINS`, ``axis`` 0 roll, 1 pitch, 2 yaw; a
+    gain must be finite, ``attitude_p`` and ``rate_p`` > 0, ``rate_i`` and
+    ``rate_d`` >= 0.
+    """
+    if name not in InnerLoop.GAINS:
+        raise WorldStateError(f"{where}: gain must be one of {sorted(InnerLoop.GAINS)}")
+    if axis not in (0, 1, 2) or isinstance(axis, bool):
+        raise WorldStateError(f"{where}: axis must be 0, 1 or 2")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise WorldStateError(f"{where}: value must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise WorldStateError(f"{where}: value must be finite, got {value!r}")
+    if name in ("attitude_p", "rate_p") and not v > 0.0:
+        raise WorldStateError(f"{where}: value must be > 0, got {v!r}")
+    if v < 0.0:
+        raise WorldStateError(f"{where}: value must be >= 0, got {v!r}")
+    return v

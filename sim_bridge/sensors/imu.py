@@ -14,16 +14,19 @@ import math
 import os
 import termios
 import tty
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import NDArray
 
 from sim_bridge.config import ImuConfig
 from sim_bridge.errors import ImuPortError
 from swing_sensor.witmotion import encode_acceleration, encode_angle, encode_angular_rate
 
 __all__ = ["ImuSample", "CargoImu", "PtySerialPort", "imu_orientation"]
+
+Vector = Sequence[float] | NDArray[np.float64]  #: a 3-vector (ENU)
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,7 @@ class ImuSample:
         )
 
 
-def imu_orientation(p1: ArrayLike, p2: ArrayLike, theta_s: float) -> list[list[float]]:
+def imu_orientation(p1: Vector, p2: Vector, theta_s: float) -> list[list[float]]:
     """Rotation IMU -> world (ENU, 3x3 rows) for vehicles at ``p1``, ``p2``, swing ``theta_s``."""
     ax, ay, az = (float(b) - float(a) for a, b in zip(p1, p2, strict=True))
     n = math.sqrt(ax * ax + ay * ay + az * az)
@@ -104,29 +107,30 @@ class CargoImu:
     def sample(
         self,
         t: float,
-        p1: ArrayLike,
-        p2: ArrayLike,
-        cargo_velocity: ArrayLike,
+        p1: Vector,
+        p2: Vector,
+        cargo_velocity: Vector,
         theta_s: float,
         theta_s_rate: float,
     ) -> ImuSample:
         """The IMU's reading at sim time ``t`` (acceleration from successive velocities)."""
-        v = tuple(float(x) for x in cargo_velocity)
+        vx, vy, vz = (float(x) for x in cargo_velocity)
+        v = (vx, vy, vz)
         a = (0.0, 0.0, 0.0)
         if self._last is not None and t > self._last[0]:
             dt = t - self._last[0]
             lv = self._last[1]
             a = ((v[0] - lv[0]) / dt, (v[1] - lv[1]) / dt, (v[2] - lv[2]) / dt)
-        self._last = (t, v)  # type: ignore[assignment]
+        self._last = (t, v)
         R = imu_orientation(p1, p2, theta_s)
         n = self._next_noise()
         f = (a[0], a[1], a[2] + self._g)
         # Specific force in the IMU frame: R^T f (columns of R are the IMU axes).
-        accel = tuple(R[0][j] * f[0] + R[1][j] * f[1] + R[2][j] * f[2] + n[j] for j in range(3))
+        ax, ay, az = (R[0][j] * f[0] + R[1][j] * f[1] + R[2][j] * f[2] + n[j] for j in range(3))
         rate = (n[3], theta_s_rate + self._rate_bias + n[4], n[5])
         pitch = theta_s + self._pitch_offset + n[7]
         yaw = math.atan2(R[1][0], R[0][0])
-        return ImuSample(accel, rate, (n[6], pitch, yaw))  # type: ignore[arg-type]
+        return ImuSample((ax, ay, az), rate, (n[6], pitch, yaw))
 
 
 class PtySerialPort:

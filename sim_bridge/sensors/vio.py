@@ -47,7 +47,7 @@ class VioSensor:
         self._latest: VioEstimate | None = None
         self._pos_bias = np.asarray(config.position_bias_m, dtype=float)
         self._vel_bias = np.asarray(config.velocity_bias_mps, dtype=float)
-        self._noise = np.zeros((0, 6))
+        self._noise: NDArray[np.float64] = np.zeros((0, 6))
         self._k = 0
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> bool:
@@ -66,7 +66,7 @@ class VioSensor:
             fresh = True
         return fresh
 
-    def _next_noise(self) -> np.ndarray:
+    def _next_noise(self) -> NDArray[np.float64]:
         # Drawn in batches: one generator call per ~10 s of samples instead of two per sample.
         if self._k >= len(self._noise):
             c = self.config
@@ -74,7 +74,8 @@ class VioSensor:
             self._noise = self._rng.standard_normal((1024, 6)) * std
             self._k = 0
         self._k += 1
-        return self._noise[self._k - 1]
+        row: NDArray[np.float64] = self._noise[self._k - 1]
+        return row
 
     def start_at(self, t: float) -> None:
         """Take the first sample at sim time ``t`` (sets the sampling phase)."""

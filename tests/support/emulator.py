@@ -1,48 +1,31 @@
-"""Helpers to run the emulator as a process from tests and benchmarks.
+"""Helpers to run the emulator from tests and benchmarks.
 
-``EmulatorProcess`` starts ``python -m sim_bridge run ...`` on free loopback
-ports, waits for its ``sim-bridge: ready`` line (with a deadline), and on
-exit stops it with SIGINT (then SIGKILL if it does not stop) and parses its
-exit counters. Nothing here sleeps to wait for a condition.
+``EmulatorProcess`` runs ``sim-bridge run ...`` (a :class:`twinlift.procs.ChildProcess`)
+on free loopback ports, waits for its ``sim-bridge: ready`` line (with a deadline),
+and on exit stops it with SIGINT (then SIGKILL if it does not stop) and parses its
+exit counters. ``AutopilotHarness`` steps two autopilots on a real world in sim
+time, without sockets. Nothing here sleeps to wait for a condition.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import queue
 import signal
-import socket
-import subprocess
-import sys
-import threading
-import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["EmulatorProcess", "free_udp_ports", "EmulatorStartError", "AutopilotHarness"]
+from sim_bridge.autopilot import Autopilot
+from sim_bridge.config import FailsafeConfig, TelemetryConfig, VioConfig
+from sim_bridge.physics import World, WorldConfig
+from twinlift.procs import ChildProcess, console_command, free_udp_ports
 
+__all__ = ["EmulatorProcess", "AutopilotHarness"]
 
-class EmulatorStartError(RuntimeError):
-    """The emulator process did not become ready."""
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """``n`` distinct UDP ports free on 127.0.0.1 now (bound together, then released)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+_READY = "sim-bridge: ready"
+_STATS = "sim-bridge: stats "
 
 
 class EmulatorProcess:
@@ -69,6 +52,8 @@ class EmulatorProcess:
         Path of the IMU pseudo-terminal ('' without one).
     stats
         The exit counters (after :meth:`stop`).
+    returncode
+        The exit status (after :meth:`stop`).
     """
 
     def __init__(
@@ -88,18 +73,19 @@ class EmulatorProcess:
         self.ready_timeout = ready_timeout
         self.vehicle_addresses: list[tuple[str, int]] = []
         self.imu_pty = ""
-        self.lines: list[str] = []
-        self.stderr_lines: list[str] = []
         self.stats: dict[str, Any] | None = None
         self.returncode: int | None = None
-        self._proc: subprocess.Popen[str] | None = None
-        self._queue: queue.Queue[str | None] = queue.Queue()
-        self._threads: list[threading.Thread] = []
+        self._child: ChildProcess | None = None
 
     @property
     def pid(self) -> int:
-        assert self._proc is not None
-        return self._proc.pid
+        assert self._child is not None and self._child.pid is not None
+        return self._child.pid
+
+    @property
+    def lines(self) -> list[str]:
+        """Its output so far (stdout and stderr, as far as the kept tail reaches)."""
+        return self._child.output() if self._child is not None else []
 
     def __enter__(self) -> EmulatorProcess:
         self.start()
@@ -109,85 +95,37 @@ class EmulatorProcess:
         self.stop()
 
     def start(self) -> None:
-        """Start the process and wait for ``sim-bridge: ready``."""
-        cmd = [
-            sys.executable, "-m", "sim_bridge", "run", self.mission,
+        """Start the process and wait for ``sim-bridge: ready`` (else ChildProcessError)."""
+        argv = [
+            *console_command("sim-bridge"), "run", self.mission,
             "--gcs-ports", f"{self.gcs_ports[0]},{self.gcs_ports[1]}",
             "--truth", f"127.0.0.1:{self.truth_port}",
             *self.args,
         ]  # fmt: skip
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self._proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
-        )
-        out = threading.Thread(target=self._pump, args=(self._proc.stdout, True), daemon=True)
-        err = threading.Thread(target=self._pump, args=(self._proc.stderr, False), daemon=True)
-        self._threads = [out, err]
-        out.start()
-        err.start()
-        deadline = time.monotonic() + self.ready_timeout
+        self._child = ChildProcess("sim-bridge", argv, stop_signal=signal.SIGINT).start()
         try:
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise EmulatorStartError(f"no ready line within {self.ready_timeout} s")
-                try:
-                    line = self._queue.get(timeout=remaining)
-                except queue.Empty:
-                    continue
-                if line is None:
-                    raise EmulatorStartError(
-                        "emulator exited before ready: " + " | ".join(self.stderr_lines[-5:])
-                    )
-                self._parse(line)
-                if line == "sim-bridge: ready":
-                    return
+            self._child.wait_line(_READY, self.ready_timeout)
         except BaseException:
             self.stop()
             raise
-
-    def _pump(self, stream: Any, is_stdout: bool) -> None:
-        for raw in stream:
-            line = raw.rstrip("\n")
-            if is_stdout:
-                self.lines.append(line)
-                self._queue.put(line)
-            else:
-                self.stderr_lines.append(line)
-        if is_stdout:
-            self._queue.put(None)
-
-    def _parse(self, line: str) -> None:
-        words = line.split()
-        if line.startswith("sim-bridge: vehicle "):
-            host, port = words[6].rsplit(":", 1)
-            self.vehicle_addresses.append((host, int(port)))
-        elif line.startswith("sim-bridge: imu pty "):
-            self.imu_pty = words[3]
+        for line in self._child.output():
+            words = line.split()
+            if line.startswith("sim-bridge: vehicle "):
+                host, port = words[6].rsplit(":", 1)
+                self.vehicle_addresses.append((host, int(port)))
+            elif line.startswith("sim-bridge: imu pty "):
+                self.imu_pty = words[3]
 
     def stop(self, timeout: float = 15.0) -> dict[str, Any] | None:
         """SIGINT, wait, SIGKILL if needed; parse and return the exit counters."""
-        proc = self._proc
-        if proc is None:
+        child = self._child
+        if child is None:
             return self.stats
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        for t in self._threads:
-            t.join(5.0)
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
-        self.returncode = proc.returncode
-        self._proc = None
-        for line in self.lines:
-            if line.startswith("sim-bridge: stats "):
-                self.stats = json.loads(line[len("sim-bridge: stats ") :])
+        self.returncode = child.stop(timeout)
+        self._child = None
+        for line in child.output():
+            if line.startswith(_STATS):
+                self.stats = json.loads(line[len(_STATS) :])
         return self.stats
 
 
@@ -217,43 +155,30 @@ class AutopilotHarness:
         on_ground: bool = False,
         positions: Sequence[Sequence[float]] = ((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0)),
         params: dict[str, float] | None = None,
-        vio: Any = None,
-        failsafe: Any = None,
-        telemetry: Any = None,
+        vio: VioConfig | None = None,
+        failsafe: FailsafeConfig | None = None,
+        telemetry: TelemetryConfig | None = None,
         seed: int = 0,
     ) -> None:
-        from sim_bridge.autopilot import Autopilot
-        from sim_bridge.bridge import hover_thrust
-        from sim_bridge.config import FailsafeConfig, TelemetryConfig, VioConfig
-        from sim_bridge.params import ParamTable
-        from sim_bridge.physics.config import WorldConfig
-        from sim_bridge.physics.world import World
-        from sim_bridge.px4_params import default_param_specs
-        from sim_bridge.sensors.vio import VioSensor
-
         cfg = WorldConfig()
         self.world = World(cfg, seed)
         self.world.reset(positions, on_ground=on_ground)
         self.captures = [_Capture(), _Capture()]
-        self.autopilots: list[Any] = []
-        vio = vio or VioConfig(position_noise_m=0.0, velocity_noise_mps=0.0)
-        failsafe = failsafe or FailsafeConfig()
-        telemetry = telemetry or TelemetryConfig()
+        self.autopilots: list[Autopilot] = []
         for i in range(2):
-            v = cfg.vehicles[i]
-            specs = default_param_specs(
-                sysid=i + 1,
-                hover_thrust=hover_thrust(v.mass, cfg.g, v.max_thrust, v.thrust_curve),
-                thrust_curve=v.thrust_curve,
-                inner_loop=cfg.inner_loop,
-                failsafe=failsafe,
-            )
             mav = mavlink.MAVLink(self.captures[i], srcSystem=i + 1, srcComponent=1)
-            ap = Autopilot(
-                i, mav, self.world, ParamTable(specs, params or {}), telemetry,
-                VioSensor(vio, np.random.default_rng(seed + i)), (47.0, 8.0, 400.0),
-                armed=not on_ground, max_thrust_n=v.max_thrust,
-            )  # fmt: skip
+            ap = Autopilot.for_vehicle(
+                i,
+                mav,
+                self.world,
+                params=params or {},
+                telemetry=telemetry or TelemetryConfig(),
+                vio=vio or VioConfig(position_noise_m=0.0, velocity_noise_mps=0.0),
+                failsafe=failsafe or FailsafeConfig(),
+                origin=(47.0, 8.0, 400.0),
+                armed=not on_ground,
+                rng=np.random.default_rng(seed + i),
+            )
             self.autopilots.append(ap)
         self._enc = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
         self._dec = mavlink.MAVLink(None)
@@ -279,7 +204,7 @@ class AutopilotHarness:
                 ap.tick(t)
         self.world.step()
 
-    def run(self, seconds: float, until: Any = None) -> float:
+    def run(self, seconds: float, until: Callable[[], bool] | None = None) -> float:
         """Step ``seconds`` of sim time, or until ``until()`` is true; return sim time now."""
         end = self.world.t + seconds
         while self.world.t < end - 1e-9:

@@ -27,8 +27,8 @@ __all__ = [
     "PARAM_TYPE_INT32",
 ]
 
-PARAM_TYPE_FLOAT = mavlink.MAV_PARAM_TYPE_REAL32
-PARAM_TYPE_INT32 = mavlink.MAV_PARAM_TYPE_INT32
+PARAM_TYPE_FLOAT: int = mavlink.MAV_PARAM_TYPE_REAL32
+PARAM_TYPE_INT32: int = mavlink.MAV_PARAM_TYPE_INT32
 _INT_TYPES = {
     mavlink.MAV_PARAM_TYPE_UINT8,
     mavlink.MAV_PARAM_TYPE_INT8,
@@ -90,7 +90,7 @@ class ParamSpec:
             value = int(value)
         else:
             # The wire carries float32: store what a client will read back.
-            value = struct.unpack("<f", struct.pack("<f", float(value)))[0]
+            value = float(struct.unpack("<f", struct.pack("<f", float(value)))[0])
         if not self.minimum <= value <= self.maximum:
             raise ParamError(f"{self.name}: {value!r} outside [{self.minimum:g}, {self.maximum:g}]")
         if self.allowed is not None and value not in self.allowed:
@@ -101,14 +101,14 @@ class ParamSpec:
 def encode_param_value(value: float | int, mav_type: int) -> float:
     """``param_value`` on the wire: integers bytewise (PX4), floats as they are."""
     if mav_type in _INT_TYPES:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
     return float(value)
 
 
 def decode_param_value(param_value: float, mav_type: int) -> float | int:
     """Inverse of :func:`encode_param_value`."""
     if mav_type in _INT_TYPES:
-        return struct.unpack("<i", struct.pack("<f", float(param_value)))[0]
+        return int(struct.unpack("<i", struct.pack("<f", float(param_value)))[0])
     return float(param_value)
 
 

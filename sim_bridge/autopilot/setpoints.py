@@ -16,6 +16,7 @@ from enum import Enum
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.core.frames import q_ned_frd_to_enu_flu
 
@@ -27,12 +28,17 @@ __all__ = [
     "TYPE_MASK_BODY_RATES_IGNORE",
     "TYPE_MASK_THRUST_IGNORE",
     "TYPE_MASK_ATTITUDE_IGNORE",
+    "TYPE_MASK_THRUST_BODY_SET",
 ]
 
-TYPE_MASK_BODY_RATES_IGNORE = 0b0000_0111
-TYPE_MASK_THRUST_BODY_SET = 0b0010_0000
-TYPE_MASK_THRUST_IGNORE = 0b0100_0000
-TYPE_MASK_ATTITUDE_IGNORE = 0b1000_0000
+TYPE_MASK_BODY_RATES_IGNORE = (
+    mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
+TYPE_MASK_THRUST_BODY_SET = 0b0010_0000  # bit 5, newer than pymavlink's common dialect
+TYPE_MASK_THRUST_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+TYPE_MASK_ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 # A quaternion further than this from unit norm is a sender's bug, not rounding
 # (MAVSDK's float32 Euler conversion is within 1e-6).
 _NORM_TOLERANCE = 1e-2

@@ -3,7 +3,8 @@
 Cascade: position P -> velocity PI -> acceleration -> thrust vector. It works
 in *linear* normalised thrust (fraction of full collective thrust), as PX4
 does: ``thrust = (a + g) * hover_lin / g``. Only the hover thrust
-(``MPC_THR_HOVER``) and the thrust curve (``THR_MDL_FAC``) are needed, never
+(``MPC_THR_HOVER``) and the thrust curve (``THR_MDL_FAC``, the model the world's
+motors follow: :func:`~sim_bridge.physics.thrust_from_command`) are needed, never
 the vehicle's mass; the velocity integrator learns the cargo's pull.
 
 Pure computation: no clock, no I/O. World frame ENU, body FLU.
@@ -12,31 +13,30 @@ Pure computation: no clock, no I/O. World frame ENU, body FLU.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from groundstation.core.frames import quat_to_rotation, rotation_to_quat
+from sim_bridge.physics.vehicle import command_from_thrust, thrust_from_command
 
-__all__ = ["PositionGains", "PositionController", "thrust_curve", "inverse_thrust_curve"]
+__all__ = ["PositionGains", "PositionController", "attitude_from_thrust_axis"]
 
 Vec = NDArray[np.float64]
-G = 9.80665
+Vector = Sequence[float] | Vec  #: a 3-vector (ENU) or a quaternion, as a sequence or array
+Vec3 = tuple[float, float, float]
+G = 9.80665  # PX4's CONSTANTS_ONE_G: the controller's own, not the world's g
 
 
-def thrust_curve(s: float, k: float) -> float:
-    """Fraction of full thrust produced by command ``s``: ``(1 - k) s + k s^2``."""
-    return (1.0 - k) * s + k * s * s
+def _linear(s: float, k: float) -> float:
+    # PX4's thrust model (THR_MDL_FAC), as a fraction of full thrust.
+    return thrust_from_command(s, 1.0, k)
 
 
-def inverse_thrust_curve(t: float, k: float) -> float:
-    """Command ``s`` in 0..1 producing the fraction ``t`` of full thrust."""
-    t = min(max(t, 0.0), 1.0)
-    if k < 1e-9:
-        return t
-    # k s^2 + (1 - k) s - t = 0, positive root
-    return (-(1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * t)) / (2.0 * k)
+def _command(fraction: float, k: float) -> float:
+    return command_from_thrust(fraction, 1.0, k)
 
 
 @dataclass
@@ -78,9 +78,9 @@ class PositionController:
         return self._integral.copy()
 
     def _hover_lin(self) -> float:
-        return thrust_curve(self.gains.hover_thrust, self.gains.thrust_curve)
+        return _linear(self.gains.hover_thrust, self.gains.thrust_curve)
 
-    def reset(self, attitude: ArrayLike | None = None, thrust: float | None = None) -> None:
+    def reset(self, attitude: Vector | None = None, thrust: float | None = None) -> None:
         """Start bumpless from the thrust the vehicle produces now.
 
         With ``attitude`` (ENU/FLU quaternion) and the normalised ``thrust``
@@ -90,12 +90,12 @@ class PositionController:
         self._integral = np.zeros(3)
         if attitude is None or thrust is None or thrust <= 0.0:
             return
-        lin = thrust_curve(min(max(thrust, 0.0), 1.0), self.gains.thrust_curve)
+        lin = _linear(min(max(thrust, 0.0), 1.0), self.gains.thrust_curve)
         b = quat_to_rotation(attitude)[:, 2]
         acc = b * lin * G / self._hover_lin() - np.array([0.0, 0.0, G])
         self._integral = self._clip_integral(acc)
 
-    def _clip_integral(self, i: ArrayLike) -> Vec:
+    def _clip_integral(self, i: Vector) -> Vec:
         x, y, z = (float(c) for c in i)
         lim = 0.5 * G
         return np.array(
@@ -105,9 +105,9 @@ class PositionController:
     def step(
         self,
         dt: float,
-        position: ArrayLike,
-        velocity: ArrayLike,
-        position_sp: ArrayLike,
+        position: Vector,
+        velocity: Vector,
+        position_sp: Vector,
         yaw_sp: float,
         *,
         velocity_z_sp: float | None = None,
@@ -159,27 +159,26 @@ class PositionController:
         if fxy > max_xy:
             fx, fy = fx * max_xy / fxy, fy * max_xy / fxy
         magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
-        s = inverse_thrust_curve(magnitude, g.thrust_curve)
+        s = _command(magnitude, g.thrust_curve)
         s = min(max(s, g.thrust_min), g.thrust_max)
         axis = (fx / magnitude, fy / magnitude, fz / magnitude)
         return attitude_from_thrust_axis(axis, yaw_sp), s
 
 
-def _cross(
-    a: tuple[float, float, float], b: tuple[float, float, float]
-) -> tuple[float, float, float]:
+def _cross(a: Vec3, b: Vec3) -> Vec3:
     # Plain floats: numpy's cross costs ~20 us on 3-vectors, this ~1 us.
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def attitude_from_thrust_axis(z_body: ArrayLike, yaw: float) -> Vec:
-    """ENU/FLU quaternion with body z along ``z_body`` and heading ``yaw`` (ENU)."""
-    z = tuple(float(c) for c in z_body)
+def attitude_from_thrust_axis(z_body: Vector, yaw: float) -> Vec:
+    """ENU/FLU quaternion with body z along ``z_body`` (unit) and heading ``yaw`` (ENU)."""
+    z0, z1, z2 = (float(c) for c in z_body)
+    z = (z0, z1, z2)
     x_c = (math.cos(yaw), math.sin(yaw), 0.0)
-    y = _cross(z, x_c)  # type: ignore[arg-type]
+    y = _cross(z, x_c)
     n = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
     # Thrust axis horizontal along the heading is degenerate: keep any y.
     y = (-math.sin(yaw), math.cos(yaw), 0.0) if n < 1e-6 else (y[0] / n, y[1] / n, y[2] / n)
-    x = _cross(y, z)  # type: ignore[arg-type]
+    x = _cross(y, z)
     R = np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
     return rotation_to_quat(R)
