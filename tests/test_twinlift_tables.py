@@ -33,6 +33,9 @@ def test_numbers_ranges_and_hints():
     with raises(r"t\.p: must be positive, got -1"):
         t.positive("p")
     assert t.positive("ok", hi=3) == 2.0 and isinstance(t.positive("ok"), float)
+    with raises(r"t\.ok: 2 is outside the allowed range \(0, 1\] s$"):
+        t.positive("ok", hi=1, hint=" s")
+    assert sorted(t) == ["m", "n", "ok", "p", "x"] and dict(t.items())["ok"] == 2
     assert t.number("absent", 4.5) == 4.5 and t.number("absent2", None) is None
     with raises(r"t\.gone: missing$"):
         t.number("gone")

@@ -22,7 +22,7 @@ import json
 import math
 import os
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar, overload
 
@@ -156,6 +156,13 @@ class Table:
     def keys(self) -> list[str]:
         return list(self.data)
 
+    def items(self) -> list[tuple[str, Any]]:
+        """The raw ``(key, value)`` pairs (not marked used)."""
+        return list(self.data.items())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.data)
+
     def get(self, name: str, default: Any = REQUIRED) -> Any:
         """The raw value of ``name`` (marked used), ``default`` when absent."""
         self.used.add(name)
@@ -270,7 +277,9 @@ class Table:
         if v is None:
             return None
         if v <= 0:
-            raise self.error(name, f"must be positive, got {v:g}")
+            raise self.error(name, f"must be positive, got {v:g}{hint}")
+        if hi is not None and v > hi and lo is None:
+            raise self.error(name, f"{v:g} is outside the allowed range (0, {hi:g}]{hint}")
         return self.check_number(name, v, lo=lo, hi=hi, hint=hint)
 
     @overload
@@ -353,6 +362,7 @@ class Table:
         positive: bool = False,
         lo: float | None = None,
         hi: float | None = None,
+        hint: str = "",
     ) -> tuple[float, ...]:
         """A list of ``n`` finite numbers (each > 0 with ``positive``, within ``[lo, hi]``)."""
         v = self.get(name, default)
@@ -365,7 +375,7 @@ class Table:
                 raise self.error(item, f"must be a finite number, got {x!r}")
             if positive and x <= 0:
                 raise self.error(item, f"must be positive, got {x!r}")
-            out.append(self.check_number(item, x, lo=lo, hi=hi))
+            out.append(self.check_number(item, x, lo=lo, hi=hi, hint=hint))
         return tuple(out)
 
     def matrix(
