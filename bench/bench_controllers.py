@@ -1,6 +1,10 @@
-"""Controller step time (median and p99, us) for both controllers, plus the setpoint conversion.
+"""Controller step time (median and p99, us) for every controller, plus the setpoint conversion.
 
-Goal (issue 2): adaptive step <= 30 us median.
+Two cases: random states around the start with the target held (the controllers far
+from their target, the antiswing's output saturated most ticks), and states near a
+smooth reference (a transport in flight, what a flight mostly is).
+
+Goals: adaptive step <= 30 us median (issue 2); antiswing in the tens of us (issue 15).
 Run: .venv/bin/python bench/bench_controllers.py
 """
 
@@ -13,7 +17,7 @@ import numpy as np
 
 from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
 from groundstation.core.setpoint import thrust_to_setpoint
-from groundstation.missions import load_mission
+from groundstation.missions import load_mission, mission_reference
 
 
 def states(n: int, seed: int = 0) -> list[SystemState]:
@@ -51,6 +55,31 @@ def main() -> None:
         us = sorted(time_calls(lambda k, s, c=c: c.step(0.01 * k, s), xs))
         p99 = us[int(0.99 * len(us))]
         print(f"{name:9s} step: median {statistics.median(us):6.1f} us   p99 {p99:6.1f} us")
+    # in flight: states near a smooth reference, the controller following it
+    ref = mission_reference(mission, "smooth")
+    rng = np.random.default_rng(1)
+    ts = [0.001 * k for k in range(int(ref.end_time / 0.001))]  # 1 kHz: more samples
+    near = []
+    for t in ts:
+        r = ref.sample(t)
+        near.append(
+            SystemState.from_arrays(
+                r.xi_d[:3] + rng.normal(0, 0.01, 3),
+                r.xi_d[3:] + rng.normal(0, 0.01, 3),
+                r.v_d[:3] + rng.normal(0, 0.02, 3),
+                r.v_d[3:] + rng.normal(0, 0.02, 3),
+                rng.normal(0, 0.03),
+                rng.normal(0, 0.05),
+            )
+        )
+    for name in CONTROLLERS:
+        c = make_controller(name, mission)
+        c.set_reference(ref)
+        us = sorted(time_calls(lambda k, s, c=c: c.step(ts[k], s), near))
+        p99 = us[int(0.99 * len(us))]
+        print(
+            f"{name:9s} step in flight: median {statistics.median(us):6.1f} us   p99 {p99:6.1f} us"
+        )
     limits, model = mission.setpoint.limits, mission.setpoint.thrust_models[0]
     level = np.array([1.0, 0, 0, 0])
     us = sorted(

@@ -3,7 +3,15 @@
 One process, no I/O on the loop: the controller runs at the mission's control
 rate with a zero-order hold on its setpoints, the world at its physics rate
 (1 kHz by default) with both vehicles' inner loops. Measurements carry the
-mission's ``[sensors]`` noise (seeded). Prints the paper's Table I.
+mission's ``[sensors]`` noise (seeded). Prints the paper's Table I and the transport
+metrics beyond it (arrival, tracking along the reference, tensions, tilt, effort).
+
+The controller follows the mission's ``[reference]`` (``--reference NAME`` picks another
+kind), planned and checked against the limits before the flight (``[limits]``'s
+geofence included). A run ends early, with its outcome (time and cause), when the
+controller or the world fails, a vehicle hits the ground, a limit of ``[limits]`` is
+breached (swing, geofence) or the state diverges; the other controllers still fly.
+A cargo resting on the ground and a cable going slack in flight are warnings.
 """
 
 from __future__ import annotations
@@ -13,19 +21,56 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
-from groundstation.core.metrics import PAPER_TABLE_ONE, TableOne, format_table, table_one
+from groundstation.core.metrics import (
+    PAPER_TABLE_ONE,
+    FlightMetrics,
+    TableOne,
+    flight_metrics,
+    format_metrics,
+    format_table,
+    table_one,
+)
+from groundstation.core.references import KINDS, PlannedReference, Reference
 from groundstation.core.setpoint import formation_setpoints
-from groundstation.errors import TwinLiftError
-from groundstation.missions import Mission, load_mission
+from groundstation.flight.config import FlightConfig, LimitsConfig
+from groundstation.missions import Mission, load_mission, mission_reference
 from sim_bridge.physics import World
-from sim_bridge.plant import sensor_noise, world_config
+from sim_bridge.plant import make_world, sensor_noise
+from twinlift.errors import TwinLiftError
 
-__all__ = ["SimulationResult", "simulate"]
+__all__ = ["Outcome", "SimulationResult", "simulate", "start_swing"]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a run ended: ``completed``, or ``failed`` at ``t_s`` for ``cause``; and warnings."""
+
+    status: str = "completed"
+    t_s: float | None = None
+    cause: str | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "completed"
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "t_s": self.t_s,
+            "cause": self.cause,
+            "warnings": list(self.warnings),
+        }
+
+    def describe(self) -> str:
+        text = "completed" if self.ok else f"FAILED at t = {self.t_s:.2f} s: {self.cause}"
+        return "; ".join([text, *self.warnings])
 
 
 @dataclass
@@ -46,19 +91,94 @@ class SimulationResult:
     omega_hat: np.ndarray | None
     table: TableOne
     wall_time_s: float
+    reference: str = "step"  #: the reference's kind
+    xi_d: np.ndarray | None = None  #: (N, 6) the reference at each tick
+    tilt_deg: np.ndarray | None = None  #: (N, 2) commanded tilt
+    metrics: FlightMetrics | None = None
+    outcome: Outcome = field(default_factory=Outcome)
+    modes: np.ndarray | None = None  #: (N,) the law a controller reports ("lqr", "safe"), if any
+
+    def to_json(self) -> dict[str, Any]:
+        """Table I's keys, plus ``arrival_s``, ``min_tension_n`` and ``outcome``."""
+        out = self.table.to_json()
+        m = self.metrics
+        out["arrival_s"] = None if m is None else m.arrival_s
+        out["min_tension_n"] = None if m is None else _finite_or_none(m.min_tension_n)
+        out["outcome"] = self.outcome.to_json()
+        return out
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def start_swing(world: World, theta_s: float) -> None:
+    """Swing the hovering world's cargo to ``theta_s`` (rad), at rest, cables taut.
+
+    The cargo's rest position turns about the axis from vehicle 1 to vehicle 2 (a
+    right-handed rotation: the sign of theta_s), which keeps both cable lengths; the
+    world's own geometry, not the controller's model, so a plant with other cables swings
+    right too.
+    """
+    v = world.vehicles
+    p1 = np.asarray(v[0].position, dtype=float)
+    p2 = np.asarray(v[1].position, dtype=float)
+    c = np.asarray(world.cargo.position, dtype=float)
+    k = (p2 - p1) / np.linalg.norm(p2 - p1)
+    r = c - p1
+    cos, sin = math.cos(theta_s), math.sin(theta_s)
+    rotated = r * cos + np.cross(k, r) * sin + k * (k @ r) * (1.0 - cos)
+    world.set_state(
+        [p1, p2],
+        [np.zeros(3), np.zeros(3)],
+        p1 + rotated,
+        np.zeros(3),
+        attitudes=[v[0].attitude, v[1].attitude],
+    )
+
+
+#: A run whose vehicles end this far from the target has diverged (m).
+DIVERGED_M = 50.0
 
 
 def simulate(
-    mission: Mission, controller_name: str, duration_s: float | None = None, seed: int | None = None
+    mission: Mission,
+    controller_name: str,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    *,
+    reference: Reference | str | None = None,
 ) -> SimulationResult:
-    """Fly ``mission`` with the named controller against the physics world."""
+    """Fly ``mission`` with the named controller against the physics world.
+
+    Parameters
+    ----------
+    reference
+        What the controller follows: a reference, the name of a kind of the mission's
+        ``[reference]`` (``step``, ``smooth``, ``shaped``, ``waypoints``), or ``None`` for
+        the mission's own. A named one is planned and checked against the limits first
+        (a :class:`~groundstation.errors.MissionError` if it breaks one).
+    """
     duration = mission.duration_s if duration_s is None else float(duration_s)
-    config = world_config(mission)
+    # [limits] belongs to the flight app: read it with its own reader.
+    limits_cfg = FlightConfig.from_raw(mission.raw, mission.source).limits
+    if reference is None or isinstance(reference, str):
+        planned: Reference = mission_reference(
+            mission,
+            reference,
+            geofence=(limits_cfg.geofence_min, limits_cfg.geofence_max),
+        )
+    else:
+        planned = reference
+    kind = planned.kind if isinstance(planned, PlannedReference) else type(planned).__name__
     noise = sensor_noise(mission)
-    world = World(config, seed=noise.seed if seed is None else seed)
+    world = make_world(mission, seed=noise.seed if seed is None else seed)
+    swung = bool(mission.start.theta_s_deg)
+    if swung:
+        start_swing(world, math.radians(mission.start.theta_s_deg))
     yaw = [math.radians(y) for y in mission.start.yaw_deg]
-    world.reset([mission.start.xi1, mission.start.xi2], on_ground=mission.start.on_ground, yaw=yaw)
     controller = make_controller(controller_name, mission)
+    controller.set_reference(planned)
     limits = mission.setpoint.limits
     models = mission.setpoint.thrust_models
     # A stream of its own: the world's wind draws from the same seed.
@@ -68,118 +188,283 @@ def simulate(
     n_ticks = int(round(duration / period)) + 1
     t_log = np.empty(n_ticks)
     xi_log = np.empty((n_ticks, 2, 3))
+    xi_d_log = np.empty((n_ticks, 6))
     th_true = np.empty(n_ticks)
     th_meas = np.empty(n_ticks)
     u_log = np.empty((n_ticks, 6))
     thr_log = np.empty((n_ticks, 2))
+    tilt_log = np.empty((n_ticks, 2))
     ten_log = np.empty((n_ticks, 2))
     sat_log = np.zeros((n_ticks, 2), dtype=bool)
     omega_log = np.empty((n_ticks, 6, 2)) if controller_name == "adaptive" else None
+    modes: list[str] = []
+    watch = _Watch(mission, limits_cfg)
 
     wall0 = time.perf_counter()
     t0 = world.t
+    k_end = n_ticks
     for k in range(n_ticks):
         t = world.t - t0
-        v = world.vehicles
-        theta, theta_rate = world.swing_angle()
-        pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
-        vel_noise = rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
-        th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
-        rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
-        state = SystemState.from_arrays(
-            np.asarray(v[0].position) + pos_noise[:3],
-            np.asarray(v[1].position) + pos_noise[3:],
-            np.asarray(v[0].velocity) + vel_noise[:3],
-            np.asarray(v[1].velocity) + vel_noise[3:],
-            theta + th_noise,
-            theta_rate + rate_noise,
-        )
-        out = controller.step(t, state)
-        setpoints = formation_setpoints(
-            out.thrust_vectors, (v[0].attitude, v[1].attitude), yaw, models, (limits, limits)
-        )
-        for i, sp in enumerate(setpoints):
-            world.set_command(i, sp.q_enu_flu, sp.thrust)
-            thr_log[k, i] = sp.thrust
-            sat_log[k, i] = sp.tilt_saturated or sp.thrust_saturated
-        t_log[k] = t
-        xi_log[k, 0] = v[0].position
-        xi_log[k, 1] = v[1].position
-        th_true[k] = theta
-        th_meas[k] = state.swing_angle
-        u_log[k] = out.thrust_vectors
-        ten_log[k] = world.cable_tensions
-        if omega_log is not None:
-            omega_log[k] = out.internals["omega_hat"]
-        if k + 1 < n_ticks:
-            world.advance(period)
+        try:
+            v = world.vehicles
+            theta, theta_rate = world.swing_angle()
+            pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
+            vel_noise = (
+                rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
+            )
+            th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
+            rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
+            state = SystemState.from_arrays(
+                np.asarray(v[0].position) + pos_noise[:3],
+                np.asarray(v[1].position) + pos_noise[3:],
+                np.asarray(v[0].velocity) + vel_noise[:3],
+                np.asarray(v[1].velocity) + vel_noise[3:],
+                theta + th_noise,
+                theta_rate + rate_noise,
+            )
+            failure = watch.check(t, world, theta)
+            if failure is not None:
+                k_end = k
+                break
+            out = controller.step(t, state)
+            setpoints = formation_setpoints(
+                out.thrust_vectors, (v[0].attitude, v[1].attitude), yaw, models, (limits, limits)
+            )
+            for i, sp in enumerate(setpoints):
+                world.set_command(i, sp.q_enu_flu, sp.thrust)
+                thr_log[k, i] = sp.thrust
+                tilt_log[k, i] = sp.tilt_deg
+                sat_log[k, i] = sp.tilt_saturated or sp.thrust_saturated
+            t_log[k] = t
+            xi_log[k, 0] = v[0].position
+            xi_log[k, 1] = v[1].position
+            xi_d_log[k] = planned.sample(t).xi_d
+            th_true[k] = theta
+            th_meas[k] = state.swing_angle
+            u_log[k] = out.thrust_vectors
+            # (a world just set swinging has not pulled yet: no tension to report at t = 0)
+            ten_log[k] = world.cable_tensions if k or not swung else (math.nan, math.nan)
+            if omega_log is not None:
+                omega_log[k] = out.internals["omega_hat"]
+            mode = out.internals.get("mode")
+            if isinstance(mode, str):
+                modes.append(mode)
+            if k + 1 < n_ticks:
+                world.advance(period)
+        except Exception as exc:  # noqa: BLE001 - one run's failure is its outcome, not a crash
+            watch.fail(t, f"{type(exc).__name__}: {exc}")
+            k_end = k
+            break
     wall = time.perf_counter() - wall0
 
+    n = max(k_end, 1) if k_end > 0 else 0
+    sl = slice(0, n)
+    if n == 0:  # failed before the first tick: an empty record
+        t_log, xi_log, th_true = np.zeros(1), xi_log[:1] * np.nan, np.full(1, np.nan)
+        sl = slice(0, 1)
     table = table_one(
-        t_log, th_true, xi_log[:, 0], xi_log[:, 1], mission.target.xi1, mission.target.xi2
+        t_log[sl], th_true[sl], xi_log[sl, 0], xi_log[sl, 1], mission.target.xi1, mission.target.xi2
+    )
+    metrics = flight_metrics(
+        t_log[sl],
+        th_true[sl],
+        xi_log[sl, 0],
+        xi_log[sl, 1],
+        mission.target.xi1,
+        mission.target.xi2,
+        xi_d_log[sl],
+        cable_tensions=ten_log[sl],
+        tilt_deg=tilt_log[sl],
+        thrust=thr_log[sl],
+        thrust_vectors=u_log[sl],
     )
     return SimulationResult(
         mission=mission.name,
         controller=controller_name,
-        t=t_log,
-        xi1=xi_log[:, 0],
-        xi2=xi_log[:, 1],
-        swing_angle=th_true,
-        swing_angle_measured=th_meas,
-        thrust_vectors=u_log,
-        thrust=thr_log,
-        cable_tensions=ten_log,
-        saturated=sat_log,
-        omega_hat=omega_log,
+        t=t_log[sl],
+        xi1=xi_log[sl, 0],
+        xi2=xi_log[sl, 1],
+        swing_angle=th_true[sl],
+        swing_angle_measured=th_meas[sl],
+        thrust_vectors=u_log[sl],
+        thrust=thr_log[sl],
+        cable_tensions=ten_log[sl],
+        saturated=sat_log[sl],
+        omega_hat=None if omega_log is None else omega_log[sl],
         table=table,
         wall_time_s=wall,
+        reference=kind,
+        xi_d=xi_d_log[sl],
+        tilt_deg=tilt_log[sl],
+        metrics=metrics,
+        outcome=watch.outcome(),
+        modes=np.array(modes) if modes else None,
     )
 
 
+class _Watch:
+    """What ends a run, and what only deserves a warning (module docstring)."""
+
+    def __init__(self, mission: Mission, limits: LimitsConfig) -> None:
+        self.limits = limits
+        self.target = np.concatenate([mission.target.xi1, mission.target.xi2])
+        self.airborne = not mission.start.on_ground
+        self.failure: tuple[float, str] | None = None
+        # warnings: first time and how long, per condition
+        self.first: dict[str, float] = {}
+        self.count: dict[str, int] = {}
+        self.period = 1.0 / mission.control.rate_hz
+
+    def fail(self, t: float, cause: str) -> None:
+        if self.failure is None:
+            self.failure = (t, cause)
+
+    def _warn(self, key: str, t: float) -> None:
+        self.first.setdefault(key, t)
+        self.count[key] = self.count.get(key, 0) + 1
+
+    def check(self, t: float, world: World, theta: float) -> tuple[float, str] | None:
+        """The failure at this tick, if any (warnings are only counted)."""
+        v = world.vehicles
+        pos = np.concatenate([np.asarray(v[0].position), np.asarray(v[1].position)])
+        if not np.all(np.isfinite(pos)) or not math.isfinite(theta):
+            self.fail(t, "diverged: the state is not finite")
+        elif float(np.abs(pos - self.target).max()) > DIVERGED_M:
+            self.fail(t, f"diverged: a vehicle is more than {DIVERGED_M:g} m from its target")
+        else:
+            on = [v[0].on_ground, v[1].on_ground]
+            if not any(on):
+                self.airborne = True
+            elif self.airborne:
+                i = on.index(True)
+                self.fail(t, f"crash: vehicle {i + 1} hit the ground")
+            lim = self.limits
+            if self.failure is None and abs(math.degrees(theta)) > lim.max_swing_deg:
+                self.fail(
+                    t,
+                    f"limit: swing {math.degrees(theta):.1f} deg beyond limits.max_swing_deg "
+                    f"{lim.max_swing_deg:g}",
+                )
+            for i in (0, 1):
+                p = pos[3 * i : 3 * i + 3]
+                if self.failure is None and (
+                    np.any(p < np.asarray(lim.geofence_min))
+                    or np.any(p > np.asarray(lim.geofence_max))
+                ):
+                    self.fail(
+                        t, f"limit: vehicle {i + 1} left the geofence at {np.round(p, 2).tolist()}"
+                    )
+            if world.cargo.on_ground:
+                self._warn("the cargo rests on the ground", t)
+            # (at t = 0 nothing has pulled yet: the world reports no tension)
+            if self.airborne and not any(on) and t > 0.0:
+                for i, slack in enumerate(world.cable_slack):
+                    if slack:
+                        self._warn(f"cable {i + 1} slack in flight", t)
+        return self.failure
+
+    def outcome(self) -> Outcome:
+        warnings = tuple(
+            f"{key} from t = {self.first[key]:.2f} s ({self.count[key] * self.period:.2f} s in all)"
+            for key in self.first
+        )
+        if self.failure is None:
+            return Outcome(warnings=warnings)
+        t, cause = self.failure
+        return Outcome("failed", t, cause, warnings)
+
+
 # -- CLI ---------------------------------------------------------------------------------------
+#: ``--controller`` shorthands.
+GROUPS = {"both": ("adaptive", "pid"), "all": tuple(CONTROLLERS)}
+
+
+def controller_names(value: str) -> list[str]:
+    """``adaptive``, ``pid,antiswing``, ``both`` (adaptive and pid), ``all``: the names."""
+    names: list[str] = []
+    for part in value.split(","):
+        part = part.strip()
+        for name in GROUPS.get(part, (part,)):
+            if name not in CONTROLLERS:
+                known = ", ".join([*CONTROLLERS, *GROUPS])
+                raise argparse.ArgumentTypeError(
+                    f"unknown controller {name!r} (choose from {known})"
+                )
+            if name not in names:
+                names.append(name)
+    if not names:
+        raise argparse.ArgumentTypeError("no controller given")
+    return names
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or TOML path")
     parser.add_argument(
         "--controller",
-        choices=[*CONTROLLERS, "both"],
-        default="both",
-        help="controller to fly (default: both, side by side)",
+        type=controller_names,
+        default=list(GROUPS["both"]),
+        metavar="NAME[,NAME...]",
+        help=f"controllers to fly, side by side: {', '.join(CONTROLLERS)}, both (adaptive,pid; "
+        "the default) or all",
+    )
+    parser.add_argument(
+        "--reference",
+        choices=KINDS,
+        default=None,
+        help="reference to follow, instead of the mission's [reference] (default: step)",
     )
     parser.add_argument("--duration", type=float, default=None, help="seconds (default: mission's)")
     parser.add_argument("--seed", type=int, default=None, help="noise and wind seed")
-    parser.add_argument("--json", action="store_true", help="print Table I as JSON")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
+    names = (
+        args.controller if isinstance(args.controller, list) else controller_names(args.controller)
+    )
     try:
         mission = load_mission(args.mission)
-        names = list(CONTROLLERS) if args.controller == "both" else [args.controller]
-        results = {n: simulate(mission, n, args.duration, args.seed) for n in names}
+        results = {
+            n: simulate(mission, n, args.duration, args.seed, reference=args.reference)
+            for n in names
+        }
     except TwinLiftError as exc:
         print(f"groundstation simulate: {exc}", file=sys.stderr)
         return 2
+    for n, r in results.items():
+        for w in r.outcome.warnings:
+            print(f"groundstation simulate: warning: {n}: {w}", file=sys.stderr)
+        if not r.outcome.ok:
+            print(f"groundstation simulate: {n}: {r.outcome.describe()}", file=sys.stderr)
     if args.json:
         if len(results) == 1:
-            print(json.dumps(next(iter(results.values())).table.to_json()))
+            print(json.dumps(next(iter(results.values())).to_json()))
         else:
-            print(json.dumps({n: r.table.to_json() for n, r in results.items()}))
+            print(json.dumps({n: r.to_json() for n, r in results.items()}))
         return 0
     rows: dict[str, TableOne] = {}
     for n, r in results.items():
         rows[f"{mission.name} {n} (sim)"] = r.table
         paper = PAPER_TABLE_ONE.get((mission.name, n))
-        if paper is not None:
+        if paper is not None and r.reference == "step":
             rows[f"{mission.name} {n} (paper)"] = paper
     dur = args.duration or mission.duration_s
+    ref = next(iter(results.values())).reference
     print(
         f"Table I, offline simulation of mission {mission.name!r} ({dur:g} s, seed "
-        f"{args.seed if args.seed is not None else sensor_noise(mission).seed}); swing from truth"
+        f"{args.seed if args.seed is not None else sensor_noise(mission).seed}, reference "
+        f"{ref}); swing from truth"
     )
     print(format_table(rows))
+    print()
+    print(
+        format_metrics({f"{mission.name} {n}": r.metrics for n, r in results.items() if r.metrics})
+    )
     for n, r in results.items():
-        sat = 100.0 * r.saturated.any(axis=1).mean()
+        sat = 100.0 * r.saturated.any(axis=1).mean() if r.saturated.size else 0.0
         print(
-            f"{n}: {r.wall_time_s:.2f} s wall, setpoint saturated in {sat:.1f} % of ticks, "
-            f"cable tensions min {r.cable_tensions.min():.2f} N max {r.cable_tensions.max():.2f} N"
+            f"{n}: {r.outcome.describe()}; {r.wall_time_s:.2f} s wall, setpoint saturated in "
+            f"{sat:.1f} % of ticks, cable tensions min {np.nanmin(r.cable_tensions):.2f} N max "
+            f"{np.nanmax(r.cable_tensions):.2f} N"
         )
     return 0

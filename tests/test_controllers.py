@@ -203,3 +203,29 @@ def test_a_stalled_loop_does_not_integrate_over_the_stall():
     out = pid.step(30.0, s)
     e = s.q[:6] - np.r_[XI1_D, XI2_D]
     np.testing.assert_allclose(out.internals["i_term"], np.array(PidGains().ki) * MAX_STEP_S * e)
+
+
+def test_the_paper_controllers_track_a_moving_reference():
+    """e = xi - xi_d(t), e' = xi' - v_d(t); PID's static feed-forward is where the move ends."""
+    from groundstation.core.references import point_to_point
+
+    start = np.r_[XI1_D, XI2_D] - np.r_[0.5, 0.0, 0.0, 0.5, 0.0, 0.0]
+    ref = point_to_point(start, np.r_[XI1_D, XI2_D], 4.0)
+    s = ref.sample(1.3)
+    st = state_at(XI1_D, XI2_D, (0.1, 0, 0), (0.1, 0, 0))
+    for c in (
+        AdaptiveController(P, AdaptiveGains(), XI1_D, XI2_D),
+        PidController(P, PidGains(), XI1_D, XI2_D),
+    ):
+        c.set_reference(ref)
+        out = c.step(1.3, st)
+        np.testing.assert_allclose(out.internals["e"], np.r_[XI1_D, XI2_D] - s.xi_d)
+        np.testing.assert_allclose(out.internals["e_dot"], st.qd[:6] - s.v_d)
+    pid = PidController(P, PidGains(), XI1_D, XI2_D)
+    pid.set_reference(ref)
+    np.testing.assert_allclose(pid.u_ff, MODEL.cable_load(np.r_[XI1_D, XI2_D, 0.0]))
+
+
+def test_antiswing_is_a_controller_by_name():
+    c = make_controller_for("antiswing")
+    assert isinstance(c, Controller) and c.name == "antiswing"

@@ -74,3 +74,49 @@ def test_format_table_lists_rows():
     )
     text = format_table({"a": r, "b": r})
     assert text.count("\n") == 3 and "a " in text and "0.00" in text
+
+
+def test_arrival_needs_both_positions_and_the_swing_settled_from_then_on():
+    from groundstation.core.metrics import arrival_time
+
+    t = np.arange(0, 10.0, 0.01)
+    xi = np.zeros((t.size, 3))
+    xi[:, 0] = np.where(t < 4.0, 1.0, 0.04)  # within 5 cm from 4 s
+    theta = np.radians(np.where(t < 6.0, 3.0, 1.0))  # within 2 deg from 6 s
+    assert arrival_time(t, theta, xi, np.zeros_like(xi), [0, 0, 0], [0, 0, 0]) == pytest.approx(6.0)
+    late = xi.copy()
+    late[-1, 0] = 0.2  # leaves the tolerance at the end: not arrived
+    assert arrival_time(t, theta, late, xi, [0, 0, 0], [0, 0, 0]) is None
+    assert arrival_time(t, np.zeros(t.size), np.zeros_like(xi), xi * 0, [0, 0, 0], [0, 0, 0]) == 0.0
+
+
+def test_flight_metrics_on_synthetic_signals():
+    from groundstation.core.metrics import flight_metrics
+
+    t = np.arange(0, 10.0, 0.01)
+    theta = np.radians(np.where((t > 1.0) & (t < 2.5), 6.0, 0.5))  # 1.5 s above 5 deg
+    xi1 = np.zeros((t.size, 3))
+    xi2 = np.ones((t.size, 3))
+    xi_d = np.tile([0.0, 0.0, 0.03, 1.0, 1.0, 1.04], (t.size, 1))  # 3 cm and 4 cm off
+    u = np.tile([0.0, 0.0, 18.0, 0.0, 0.0, 18.0], (t.size, 1))
+    u[t < 1.0, 0] = 2.0  # 2 N more for the first second
+    m = flight_metrics(
+        t,
+        theta,
+        xi1,
+        xi2,
+        [0, 0, 0],
+        [1, 1, 1],
+        xi_d,
+        cable_tensions=np.column_stack([np.full(t.size, 2.0), np.linspace(3, 1.5, t.size)]),
+        tilt_deg=np.full((t.size, 2), 4.0),
+        thrust=np.full((t.size, 2), 0.52),
+        thrust_vectors=u,
+    )
+    assert m.time_above_5_deg_s == pytest.approx(1.49, abs=0.02)
+    assert m.rms_tracking_m == pytest.approx((0.03, 0.04))
+    assert m.min_tension_n == pytest.approx(1.5)
+    assert m.peak_tilt_deg == 4.0 and m.peak_thrust == 0.52
+    assert m.control_effort_n == pytest.approx(2.0 * math.sqrt(0.1), rel=1e-3)
+    assert m.arrival_s == pytest.approx(2.5)
+    assert m.to_json()["arrival_s"] == pytest.approx(2.5)

@@ -108,3 +108,24 @@ def test_not_toml_and_missing_file(tmp_path):
 def test_path_mission_loads(tmp_path, indoor_text):
     m = load_mission(write(tmp_path, indoor_text.replace('name = "indoor"', 'name = "mine"')))
     assert m.name == "mine" and m.path is not None and "mine" in m.source_text
+
+
+def test_builtins_carry_the_antiswing_and_reference_tables():
+    for name in ("indoor", "outdoor"):
+        m = load_mission(name)
+        assert m.control.antiswing.lag_s == (0.08, 0.035)
+        assert m.control.antiswing.delay_s == (0.04, 0.0)
+        assert m.reference.spec.kind == "step"  # the paper's behaviour stays the default
+        assert m.reference.spec.profile == "minimum_snap"
+        assert m.start.theta_s_deg == 0.0
+
+
+def test_a_reference_that_breaks_a_limit_is_refused_with_the_mission(tmp_path, indoor_text):
+    p = tmp_path / "fast.toml"
+    p.write_text(
+        indoor_text.replace('kind = "step"', 'kind = "smooth"\nduration_s = 1.5', 1),
+        encoding="utf-8",
+    )
+    with pytest.raises(MissionError) as exc:
+        load_mission(p)
+    assert exc.value.key == "reference" and "at t = " in str(exc.value)

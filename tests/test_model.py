@@ -224,3 +224,17 @@ def test_generated_file_is_current():
 
     committed = Path(derivation.__file__).with_name("_model_generated.py").read_text()
     assert committed == derivation.generate(), "run: python -m groundstation.core.derivation"
+
+
+def test_swing_terms_agree_with_the_separate_evaluations():
+    """The anti-swing controller's one-call path: P_o, G_t, w = d_p L / d and xi_o."""
+    for q in random_configurations(10, seed=21):
+        P, G_t, w, xi_o = MODEL.swing_terms(q)
+        P2, G2 = MODEL.controller_terms(q)
+        geo = MODEL.geometry(q)
+        np.testing.assert_array_equal(P, P2)
+        np.testing.assert_array_equal(G_t, G2)
+        assert w == pytest.approx(geo.d_p * geo.L / geo.d, rel=1e-12)
+        np.testing.assert_allclose(xi_o, geo.xi_o, atol=1e-12)
+    with pytest.raises(ModelSingularityError):
+        MODEL.swing_terms([0, 0, 0, 0, 0, 1.0, 0])

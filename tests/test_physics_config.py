@@ -124,7 +124,7 @@ def test_a_config_built_in_python_is_checked_by_the_same_reader():
 def test_errors_name_the_file_when_told():
     with pytest.raises(WorldConfigError) as info:
         WorldConfig.from_dict({"cargo": {"mass": -1}}, source="m.toml")
-    assert str(info.value) == "m.toml: world.cargo.mass: must be positive, got -1"
+    assert str(info.value) == "m.toml: world.cargo.mass: must be positive, got -1 kg"
 
 
 def test_error_prefix_follows_the_caller():

@@ -72,6 +72,7 @@ def test_cli_json():
         check=True,
     )
     data = json.loads(out.stdout)
+    # Today's keys stay; the newer metrics and the run's outcome are added.
     assert set(data) == {
         "theta_max_deg",
         "theta_mean_deg",
@@ -79,7 +80,11 @@ def test_cli_json():
         "e_xi1",
         "e_xi2",
         "final_error_m",
+        "arrival_s",
+        "min_tension_n",
+        "outcome",
     }
+    assert data["outcome"]["status"] == "completed" and data["min_tension_n"] > 0
     assert len(data["e_xi1"]) == 3 and len(data["final_error_m"]) == 2
     assert all(isinstance(v, float) for v in data["e_xi1"])
 

@@ -12,23 +12,51 @@ Definitions (Section V-B), with time measured from the start of the transport:
 * ``final_error_m``: each vehicle's distance to its target at the last sample.
 
 Samples are treated as equally weighted (the recorders sample at a fixed rate).
+
+Beyond Table I (:class:`FlightMetrics`, :func:`flight_metrics`), for the anti-swing work:
+
+* ``arrival_s``: the earliest time from which both vehicles stay within 5 cm of their
+  targets *and* |theta_s| stays within 2 deg until the end of the record (``None`` if
+  that never holds at the end);
+* ``time_above_5_deg_s``: how long |theta_s| is at or above 5 deg, in all;
+* ``rms_tracking_m``: RMS distance of each vehicle to its reference ``xi_d(t)`` (not to
+  the target: how well the reference is followed);
+* ``min_tension_n``: the smallest cable tension of either cable;
+* ``peak_tilt_deg`` / ``peak_thrust``: the largest commanded tilt and normalised thrust
+  of either vehicle;
+* ``control_effort_n``: RMS over the record of ``|u(t) - u_end|`` (both vehicles' thrust
+  vectors, N), ``u_end`` the mean command over the last second: the force spent beyond
+  holding the final formation.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["TableOne", "anti_swing_time", "format_table", "table_one"]
+__all__ = [
+    "FlightMetrics",
+    "TableOne",
+    "anti_swing_time",
+    "arrival_time",
+    "flight_metrics",
+    "format_metrics",
+    "format_table",
+    "table_one",
+]
 
 SWING_THRESHOLD_DEG = 5.0
 ERROR_WINDOW_S = (6.0, 17.0)
+#: Arrival: both vehicles within this distance of their targets ...
+ARRIVAL_POSITION_M = 0.05
+#: ... and the swing within this angle, from then on.
+ARRIVAL_SWING_DEG = 2.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +101,118 @@ def anti_swing_time(
     if last == t.size - 1:
         return None
     return float(t[last + 1])
+
+
+def arrival_time(
+    t: ArrayLike,
+    swing_angle_rad: ArrayLike,
+    xi1: ArrayLike,
+    xi2: ArrayLike,
+    xi1_d: ArrayLike,
+    xi2_d: ArrayLike,
+    *,
+    position_m: float = ARRIVAL_POSITION_M,
+    swing_deg: float = ARRIVAL_SWING_DEG,
+) -> float | None:
+    """Earliest time from which both position errors <= ``position_m`` and |theta_s| <=
+    ``swing_deg`` for the rest of the record (all signals on the times ``t``)."""
+    ts = np.asarray(t, dtype=float)
+    if ts.size == 0:
+        return None
+    e1 = np.linalg.norm(np.asarray(xi1, dtype=float).reshape(-1, 3) - np.asarray(xi1_d), axis=1)
+    e2 = np.linalg.norm(np.asarray(xi2, dtype=float).reshape(-1, 3) - np.asarray(xi2_d), axis=1)
+    swing = np.abs(np.degrees(np.asarray(swing_angle_rad, dtype=float)))
+    ok = (e1 <= position_m) & (e2 <= position_m) & (swing <= swing_deg)
+    bad = np.nonzero(~ok)[0]
+    if bad.size == 0:
+        return float(ts[0])
+    last = int(bad[-1])
+    if last == ts.size - 1:
+        return None
+    return float(ts[last + 1])
+
+
+@dataclass(frozen=True)
+class FlightMetrics:
+    """How a transport went, beyond Table I (module docstring)."""
+
+    arrival_s: float | None
+    time_above_5_deg_s: float
+    rms_tracking_m: tuple[float, float]
+    min_tension_n: float
+    peak_tilt_deg: float
+    peak_thrust: float
+    control_effort_n: float
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (``nan`` becomes ``None``)."""
+        return {k: _clean(v) for k, v in asdict(self).items()}
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def flight_metrics(
+    t: ArrayLike,
+    swing_angle_rad: ArrayLike,
+    xi1: ArrayLike,
+    xi2: ArrayLike,
+    xi1_target: ArrayLike,
+    xi2_target: ArrayLike,
+    xi_d: ArrayLike,
+    *,
+    cable_tensions: ArrayLike,
+    tilt_deg: ArrayLike,
+    thrust: ArrayLike,
+    thrust_vectors: ArrayLike,
+) -> FlightMetrics:
+    """:class:`FlightMetrics` from time series (all on the times ``t``).
+
+    Parameters
+    ----------
+    xi1, xi2 : array_like, (N, 3)
+        Vehicle positions.
+    xi1_target, xi2_target : array_like, (3,)
+        Where the transport ends.
+    xi_d : array_like, (N, 6)
+        The reference the controller was given, at the same times.
+    cable_tensions, tilt_deg, thrust : array_like, (N, 2)
+        Per cable / vehicle: tension (N), commanded tilt (deg), normalised thrust.
+    thrust_vectors : array_like, (N, 6)
+        The controller's output.
+    """
+    ts = np.asarray(t, dtype=float)
+    theta = np.asarray(swing_angle_rad, dtype=float)
+    p1 = np.asarray(xi1, dtype=float).reshape(-1, 3)
+    p2 = np.asarray(xi2, dtype=float).reshape(-1, 3)
+    ref = np.asarray(xi_d, dtype=float).reshape(-1, 6)
+    if ts.size == 0:
+        nan = math.nan
+        return FlightMetrics(None, 0.0, (nan, nan), nan, nan, nan, nan)
+    dt = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+    above = np.abs(np.degrees(theta)) >= SWING_THRESHOLD_DEG
+    rms1 = float(np.sqrt(np.mean(np.sum((p1 - ref[:, :3]) ** 2, axis=1))))
+    rms2 = float(np.sqrt(np.mean(np.sum((p2 - ref[:, 3:]) ** 2, axis=1))))
+    u = np.asarray(thrust_vectors, dtype=float).reshape(-1, 6)
+    tail = ts >= ts[-1] - 1.0
+    u_end = u[tail].mean(axis=0)
+    effort = float(np.sqrt(np.mean(np.sum((u - u_end) ** 2, axis=1))))
+    return FlightMetrics(
+        arrival_s=arrival_time(ts, theta, p1, p2, xi1_target, xi2_target),
+        time_above_5_deg_s=float(above.sum()) * dt,
+        rms_tracking_m=(rms1, rms2),
+        min_tension_n=float(np.nanmin(cable_tensions))
+        if np.any(np.isfinite(cable_tensions))
+        else math.nan,
+        peak_tilt_deg=float(np.max(tilt_deg)),
+        peak_thrust=float(np.max(thrust)),
+        control_effort_n=effort,
+    )
 
 
 def table_one(
@@ -172,9 +312,41 @@ def format_table(rows: dict[str, TableOne]) -> str:
         )
         for label, r in rows.items()
     ]
+    return _columns(header, lines)
+
+
+def _columns(header: tuple[str, ...], lines: Sequence[tuple[str, ...]]) -> str:
     widths = [max(len(str(x[i])) for x in [header, *lines]) for i in range(len(header))]
     out = []
     for row in [header, *lines]:
         out.append("  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
     out.insert(1, "-" * len(out[0]))
     return "\n".join(out)
+
+
+def format_metrics(rows: dict[str, FlightMetrics]) -> str:
+    """:class:`FlightMetrics` as text, one row per label."""
+    header = (
+        "",
+        "arrival s",
+        ">5° s",
+        "RMS track m",
+        "min tension N",
+        "peak tilt °",
+        "peak thrust",
+        "effort N",
+    )
+    lines = [
+        (
+            label,
+            _fmt(r.arrival_s),
+            _fmt(r.time_above_5_deg_s),
+            _vec(r.rms_tracking_m),
+            _fmt(r.min_tension_n),
+            _fmt(r.peak_tilt_deg, ".1f"),
+            _fmt(r.peak_thrust),
+            _fmt(r.control_effort_n),
+        )
+        for label, r in rows.items()
+    ]
+    return _columns(header, lines)

@@ -162,6 +162,20 @@ class DualLiftModel:
         G_t = self._gravity_base[:6] + mog * (np.array(g[0:6]) - np.array(g[7:13]))
         return np.array(t[7:28]).reshape(3, 7), G_t
 
+    def swing_terms(self, q: ArrayLike) -> tuple[NDArray[np.float64], Vec, float, Vec]:
+        """P_o (3 x 7), G_t (6), ``w = d_p L / d`` and xi_o from one validated evaluation.
+
+        The anti-swing controller's hot path: ``m_o g w`` is the swing's stiffness
+        (:mod:`groundstation.core.linear`), xi_o tells whether the cargo is where the
+        model puts it.
+        """
+        t, qt = self._geometry_raw(q)
+        p = self.params
+        g = gravity_terms(*qt, p.l1, p.l2)
+        mog = p.mo * p.g
+        G_t = self._gravity_base[:6] + mog * (np.array(g[0:6]) - np.array(g[7:13]))
+        return np.array(t[7:28]).reshape(3, 7), G_t, float(g[13]), np.array(t[4:7])
+
     def cargo_position_and_jacobian(self, q: ArrayLike) -> tuple[Vec, NDArray[np.float64]]:
         """xi_o and P_o from one evaluation (the controller's hot path)."""
         t, _ = self._geometry_raw(q)

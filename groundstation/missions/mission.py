@@ -7,8 +7,9 @@ a path to a TOML file. Every error names the dotted key at fault::
     missions/my.toml: system.mo: must be positive, got -0.43
 
 The tables of the control core, ``[mission] [system] [start] [target] [control]
-[setpoint]``, are read here. Tables owned by other parts of TwinLift are kept raw
-in ``Mission.raw`` and validated by their owners: ``[links] [limits] [policy]
+[setpoint] [reference]``, are read here (``[reference]``: :mod:`.reference`). Tables
+owned by other parts of TwinLift are kept raw in ``Mission.raw`` and validated by their
+owners: ``[links] [limits] [policy]
 [flight]`` by the flight app, ``[world] [sensors] [emulator]`` by the emulator,
 ``[swing_sensor]`` by the swing sensor, ``[router]`` by the onboard router.
 
@@ -27,10 +28,13 @@ from typing import Any
 import numpy as np
 
 from groundstation.core.controllers.adaptive import AdaptiveGains
+from groundstation.core.controllers.antiswing import AntiSwingSettings
 from groundstation.core.controllers.pid import PidGains
 from groundstation.core.model import DualLiftModel, ModelParams
+from groundstation.core.references import ReferenceError, ReferenceSpec, plan_reference
 from groundstation.core.setpoint import SetpointLimits, ThrustModel
 from groundstation.errors import ControllerError, MissionError, ModelSingularityError
+from groundstation.missions.reference import ReferenceSettings, envelope_for, read_reference
 from twinlift.tables import REQUIRED, Table, dump_toml, parse_toml, read_toml, suggest
 
 __all__ = [
@@ -54,7 +58,7 @@ FOREIGN_TABLES = (
     "policy",
     "flight",
 )
-KNOWN_TABLES = ("mission", "system", "start", "target", "control", "setpoint")
+KNOWN_TABLES = ("mission", "system", "start", "target", "control", "setpoint", "reference")
 
 _BUILTIN = "groundstation.missions.builtin"
 
@@ -77,6 +81,8 @@ class Start:
     xi2: np.ndarray
     on_ground: bool = False
     yaw_deg: tuple[float, float] = (0.0, 0.0)
+    #: initial swing theta_s (deg) with the vehicles hovering (offline simulation, tests)
+    theta_s_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,7 @@ class ControlSettings:
     rate_hz: float
     adaptive: AdaptiveGains
     pid: PidGains
+    antiswing: AntiSwingSettings = AntiSwingSettings()
 
 
 @dataclass(frozen=True)
@@ -115,6 +122,8 @@ class Mission:
     target: Target
     control: ControlSettings
     setpoint: SetpointSettings
+    #: ``[reference]``: what the transport follows (default: the paper's step)
+    reference: ReferenceSettings = ReferenceSettings(ReferenceSpec())
 
     @property
     def source(self) -> str:
@@ -178,7 +187,11 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
     st = top.table("start", REQUIRED)
     xi1, xi2 = _formation(st, "start", params)
     yaw = st.vector("yaw_deg", 2, [0.0, 0.0], lo=-360.0, hi=360.0)
-    start = Start(xi1, xi2, st.boolean("on_ground", False), (yaw[0], yaw[1]))
+    on_ground = st.boolean("on_ground", False)
+    theta_s = st.number("theta_s_deg", 0.0, lo=-60.0, hi=60.0, hint=" deg")
+    if on_ground and theta_s != 0.0:
+        raise st.error("theta_s_deg", "a cargo resting on the ground cannot start swinging")
+    start = Start(xi1, xi2, on_ground, (yaw[0], yaw[1]), theta_s)
     st.done()
 
     tg = top.table("target", REQUIRED)
@@ -210,6 +223,7 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
         )
     except ControllerError as exc:
         raise MissionError("control", str(exc), source) from None
+    antiswing = _antiswing(c.table("antiswing"), source)
     a.done()
     pt.done()
     c.done()
@@ -236,6 +250,21 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
         )
         vt.done()
     sp.done()
+    reference = read_reference(top.table("reference"), source)
+    if reference.spec.kind != "step":
+        # Plan the mission's own reference once: a file whose reference breaks a limit is
+        # refused here, before anything flies (mission_reference plans it for a flight).
+        envelope = envelope_for(reference, params, limits, (models[0], models[1]))
+        try:
+            plan_reference(
+                reference.spec,
+                DualLiftModel(params),
+                np.concatenate([start.xi1, start.xi2]),
+                np.concatenate([target.xi1, target.xi2]),
+                envelope,
+            )
+        except ReferenceError as exc:
+            raise MissionError("reference", str(exc), source) from None
     top.done(allowed=FOREIGN_TABLES)
     return {
         "name": name,
@@ -244,9 +273,43 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
         "system": params,
         "start": start,
         "target": target,
-        "control": ControlSettings(rate, adaptive, pid),
+        "control": ControlSettings(rate, adaptive, pid, antiswing),
         "setpoint": SetpointSettings(limits, (models[0], models[1])),
+        "reference": reference,
     }
+
+
+def _antiswing(t: Table, source: str | None) -> AntiSwingSettings:
+    """``[control.antiswing]``: every key optional, the defaults derive from ``[system]``."""
+    d = AntiSwingSettings()
+    force = t.vector("force_n", 2, None, positive=True, hi=1000.0) if t.has("force_n") else None
+    lag = t.vector("lag_s", 2, list(d.lag_s), positive=True, hi=1.0)
+    delay = t.vector("delay_s", 2, list(d.delay_s), lo=0.0, hi=0.5)
+    try:
+        settings = AntiSwingSettings(
+            position_m=t.positive("position_m", None, hi=10.0, hint=" m"),
+            velocity_mps=t.positive("velocity_mps", None, hi=10.0, hint=" m/s"),
+            swing_deg=t.positive("swing_deg", None, hi=45.0, hint=" deg"),
+            swing_rate_dps=t.positive("swing_rate_dps", None, hi=1000.0, hint=" deg/s"),
+            integral_ms=t.positive("integral_ms", None, hi=100.0, hint=" m s"),
+            force_n=None if force is None else (force[0], force[1]),
+            vertical_factor=t.positive("vertical_factor", d.vertical_factor, hi=100.0),
+            lag_s=(lag[0], lag[1]),
+            delay_s=(delay[0], delay[1]),
+            integral_limit_n=t.number("integral_limit_n", None, lo=0.0, hi=1000.0, hint=" N"),
+            max_swing_deg=t.positive("max_swing_deg", d.max_swing_deg, hi=89.0, hint=" deg"),
+            max_error_m=t.positive("max_error_m", d.max_error_m, hi=100.0, hint=" m"),
+            ground_z=t.number("ground_z", None, lo=-1000.0, hi=1000.0, hint=" m"),
+            schedule_step_s=t.positive("schedule_step_s", d.schedule_step_s, lo=0.01, hi=60.0),
+            safe_bandwidth_rad_s=t.positive(
+                "safe_bandwidth_rad_s", d.safe_bandwidth_rad_s, hi=50.0, hint=" rad/s"
+            ),
+            lead=t.boolean("lead", d.lead),
+        )
+    except ControllerError as exc:
+        raise MissionError(t.key, str(exc), source) from None
+    t.done()
+    return settings
 
 
 def load_mission(name_or_path: str | Path) -> Mission:

@@ -1,6 +1,6 @@
 """Controllers behind one interface, selected by name.
 
-``make_controller("adaptive" | "pid", mission)`` builds a controller with what
+``make_controller("adaptive" | "pid" | "antiswing", mission)`` builds a controller with what
 the mission says the controller believes (``[system]``), its gains
 (``[control]``) and its target. Any object with those three attributes will do
 (:class:`ControllerInputs`): the core does not depend on how missions are read.
@@ -14,6 +14,7 @@ from typing import Protocol
 from numpy.typing import ArrayLike
 
 from groundstation.core.controllers.adaptive import AdaptiveController, AdaptiveGains
+from groundstation.core.controllers.antiswing import AntiSwingController, AntiSwingSettings
 from groundstation.core.controllers.base import (
     Controller,
     ControlOutput,
@@ -22,12 +23,15 @@ from groundstation.core.controllers.base import (
 )
 from groundstation.core.controllers.pid import PidController, PidGains
 from groundstation.core.model import ModelParams
+from groundstation.core.setpoint import SetpointLimits, ThrustModel
 from groundstation.errors import ControllerError
 
 __all__ = [
     "CONTROLLERS",
     "AdaptiveController",
     "AdaptiveGains",
+    "AntiSwingController",
+    "AntiSwingSettings",
     "ControlOutput",
     "Controller",
     "ControllerInputs",
@@ -46,6 +50,12 @@ class _Gains(Protocol):
     @property
     def pid(self) -> PidGains: ...
 
+    @property
+    def antiswing(self) -> AntiSwingSettings: ...
+
+    @property
+    def rate_hz(self) -> float: ...
+
 
 class _Formation(Protocol):
     @property
@@ -53,6 +63,14 @@ class _Formation(Protocol):
 
     @property
     def xi2(self) -> ArrayLike: ...
+
+
+class _Setpoint(Protocol):
+    @property
+    def limits(self) -> SetpointLimits: ...
+
+    @property
+    def thrust_models(self) -> tuple[ThrustModel, ThrustModel]: ...
 
 
 class ControllerInputs(Protocol):
@@ -67,6 +85,9 @@ class ControllerInputs(Protocol):
     @property
     def target(self) -> _Formation: ...
 
+    @property
+    def setpoint(self) -> _Setpoint: ...
+
 
 def _adaptive(m: ControllerInputs) -> Controller:
     return AdaptiveController(m.system, m.control.adaptive, m.target.xi1, m.target.xi2)
@@ -76,9 +97,27 @@ def _pid(m: ControllerInputs) -> Controller:
     return PidController(m.system, m.control.pid, m.target.xi1, m.target.xi2)
 
 
+def _antiswing(m: ControllerInputs) -> Controller:
+    limits = m.setpoint.limits
+    ranges = tuple(
+        (tm.thrust(limits.thrust_min), tm.thrust(limits.thrust_max))
+        for tm in m.setpoint.thrust_models
+    )
+    return AntiSwingController(
+        m.system,
+        m.control.antiswing,
+        m.target.xi1,
+        m.target.xi2,
+        rate_hz=m.control.rate_hz,
+        max_tilt_deg=limits.max_tilt_deg,
+        thrust_range_n=(ranges[0], ranges[1]),
+    )
+
+
 CONTROLLERS: dict[str, Callable[[ControllerInputs], Controller]] = {
     "adaptive": _adaptive,
     "pid": _pid,
+    "antiswing": _antiswing,
 }
 
 

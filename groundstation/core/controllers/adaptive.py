@@ -15,6 +15,19 @@ velocity and e' is the velocity too, so (33) makes every drag estimate's first
 entry decrease monotonically (its rate is ``-Gamma q'_j^2 <= 0``): the
 "estimates" act as a growing damping term rather than converging to the drag
 coefficients.
+
+Where following a reference extends the printed (35). The paper drives the
+vehicles to a fixed target (Section II-B: ``xi_d`` constant, so ``e' = xi'``). With a
+reference ``xi_d(t)`` (:mod:`groundstation.core.references`), exactly three things change,
+and for a :class:`~groundstation.core.references.Hold` (the paper's step) none does:
+
+1. ``e = xi - xi_d(t)`` and ``e' = xi' - v_d(t)`` in (35) (printed: ``e' = xi'``);
+2. the first entry of each regressor (25)-(30) and the ``e'_j`` of the update law (33)
+   are the tracking-rate error ``e'_j`` where the paper has ``q'_j`` (equal for a hold);
+3. nothing else is added: no feed-forward of ``a_d``. The error dynamics then carry
+   ``M_c xi''_d + V_c xi'_d``, which (34) does not cancel, so the Lyapunov argument (36)
+   covers the hold after the reference's ``end_time`` only; a move is a bounded
+   transient before it. ``G_t`` stays the dynamic compensation at the measured ``xi``.
 """
 
 from __future__ import annotations

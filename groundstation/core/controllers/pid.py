@@ -10,6 +10,10 @@ the target configuration with the cargo at rest, ``u_ff = G_t(xi_d, 0)``. It
 includes the lateral cable pull at the target but not its change on the way.
 The integrator is clamped (``integral_limit_n`` on ``Ki * integral(e)`` per axis)
 against wind-up during the long transport.
+
+With a reference ``xi_d(t)``: ``e = xi - xi_d(t)``, ``e' = xi' - v_d(t)``, the integral
+is of that ``e``, and ``u_ff`` is the cable load where the reference *ends* (still
+static); no feed-forward of ``a_d``. For a hold (the paper's step) nothing changes.
 """
 
 from __future__ import annotations

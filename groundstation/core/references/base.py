@@ -1,28 +1,29 @@
-"""What the formation is asked to follow: references behind one small interface.
+"""The one small interface of a reference, and the paper's step (:class:`Hold`).
 
 A reference gives, at controller time ``t`` (s), the desired positions of both
-quadrotors and their first and second derivatives (world frame ENU, SI units)::
+quadrotors and their first four derivatives (world frame ENU, SI units)::
 
     sample = reference.sample(t)
-    sample.xi_d, sample.v_d, sample.a_d      # each [x1, y1, z1, x2, y2, z2]
+    sample.xi_d, sample.v_d, sample.a_d, sample.j_d, sample.s_d   # each [x1 .. z2]
 
 Controllers track ``e = xi - xi_d(t)``, ``e' = xi' - v_d(t)``; a controller that
-feeds the reference's acceleration forward reads ``a_d``. :class:`Hold` is the
-paper's behaviour: a constant formation (a step, when it changes). References are
-pure: the same ``t`` gives the same sample.
+feeds the reference's acceleration forward reads ``a_d``, and one that plans the swing
+the acceleration implies reads its derivatives, jerk ``j_d`` and snap ``s_d``.
+:class:`Hold` is the paper's behaviour: a constant formation (a step, when it changes).
+References are pure: the same ``t`` gives the same sample.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from groundstation.errors import ControllerError
 
-__all__ = ["Reference", "ReferenceSample", "Hold"]
+__all__ = ["Hold", "Reference", "ReferenceError", "ReferenceSample", "formation"]
 
 Vec = NDArray[np.float64]
 
@@ -30,13 +31,24 @@ _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
 
 
-@dataclass(frozen=True)
-class ReferenceSample:
-    """The formation reference at one time (ENU; each a 6-vector ``[xi1, xi2]``)."""
+class ReferenceError(ControllerError):
+    """A reference that cannot be built or breaks a limit (naming the time or waypoint)."""
+
+
+class ReferenceSample(NamedTuple):
+    """The formation reference at one time (ENU; each a 6-vector ``[xi1, xi2]``).
+
+    A named tuple rather than a frozen dataclass: it is built at every control tick, and
+    a tuple is built several times faster.
+    """
 
     xi_d: Vec
-    v_d: Vec = field(default_factory=lambda: _ZERO6)
-    a_d: Vec = field(default_factory=lambda: _ZERO6)
+    v_d: Vec = _ZERO6
+    a_d: Vec = _ZERO6
+    #: third derivative (jerk), m/s^3; zero for a hold
+    j_d: Vec = _ZERO6
+    #: fourth derivative (snap), m/s^4; zero for a hold
+    s_d: Vec = _ZERO6
 
     @property
     def xi1_d(self) -> Vec:
@@ -49,10 +61,11 @@ class ReferenceSample:
 
 @runtime_checkable
 class Reference(Protocol):
-    """A formation reference ``t -> (xi_d, v_d, a_d)``.
+    """A formation reference ``t -> (xi_d, v_d, a_d, j_d, s_d)``.
 
     ``end_time`` is the time (s) from which the reference stays constant: the
     formation it ends in is ``sample(end_time).xi_d``; ``0`` for a constant one.
+    Before ``t = 0`` a reference holds its first formation.
     """
 
     @property
