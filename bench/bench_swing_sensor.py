@@ -4,11 +4,15 @@ Runs the real daemon (``swing-sensor run``) as a child process between an
 emulated IMU on a pseudo-terminal and a loopback mosquitto, writes 100 Hz
 IMU ticks for 30 s and measures, per tick, the time from the end of the
 write of its angle frame to the arrival of its sample at an aiomqtt
-subscriber in this process (both on the system-wide monotonic clock).
+subscriber in this process (both on the system-wide monotonic clock). The
+subscriber judges every message as the ground station does
+(:class:`swing_sensor.receiver.SampleReceiver`: decoding, ranges, order, the
+clock relation) and reports what that costs. ``--secure`` runs the broker as
+deployed on the ground-station laptop: TLS, a password per identity, the ACL.
 
 Goals: latency p99 <= 3 ms, loss 0, service CPU <= 5 % of one core.
 
-    .venv/bin/python bench/bench_swing_sensor.py [--duration 30] [--rate 100] [--broker auto]
+    .venv/bin/python bench/bench_swing_sensor.py [--duration 30] [--rate 100] [--secure]
 """
 
 from __future__ import annotations
@@ -19,15 +23,19 @@ import math
 import os
 import statistics
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import aiomqtt
 
+from swing_sensor.acl import GROUNDSTATION_USER, SENSOR_USER, identities, make_passwords, render_acl
 from swing_sensor.broker import Broker
-from swing_sensor.payload import SAMPLE_TOPIC, STATUS_TOPIC, decode_sample, decode_status
+from swing_sensor.mqtt_address import BrokerAddress
+from swing_sensor.payload import SAMPLE_TOPIC, STATUS_TOPIC
 from swing_sensor.pty_imu import PtyImu
+from swing_sensor.receiver import SampleReceiver
 from twinlift.procs import ChildProcess, console_command
 
 ANGLE_LSB = math.pi / 32768
@@ -87,21 +95,32 @@ def percentile(sorted_values: list[float], q: float) -> float:
 
 
 async def measure(args: argparse.Namespace) -> int:
-    with Broker(args.broker) as broker, PtyImu() as imu:
-        nice = ["nice", "-n", str(args.nice)] if args.nice else []
-        if args.fifo:
-            nice = ["chrt", "--fifo", str(args.fifo), *nice]
-        argv = [*nice, *console_command("swing-sensor"), "run", "--port", imu.device]
-        argv += ["--broker", broker.url, "--log-level", "WARNING"]
-        with ChildProcess("swing-sensor", argv) as service:
-            # nice and chrt exec the service: the child's pid is the service's.
-            code = await _measure(args, broker, imu, service)
-            if code:
-                print(service.tail(), file=sys.stderr)
-            return code
+    with tempfile.TemporaryDirectory(prefix="bench-swing-") as tmp:
+        users = [i.username for i in identities()]
+        passwords, files = make_passwords(tmp, users) if args.secure else ({}, {})
+        secure = {"users": passwords, "acl": render_acl(identities()), "tls": True}
+        with Broker(args.broker, **(secure if args.secure else {})) as broker, PtyImu() as imu:
+            nice = ["nice", "-n", str(args.nice)] if args.nice else []
+            if args.fifo:
+                nice = ["chrt", "--fifo", str(args.fifo), *nice]
+            argv = [*nice, *console_command("swing-sensor"), "run", "--port", imu.device]
+            argv += ["--broker", broker.url, "--log-level", "WARNING"]
+            subscriber = broker.address()
+            if args.secure:
+                argv += ["--ca-file", str(broker.ca_file), "--username", SENSOR_USER]
+                argv += ["--password-file", str(files[SENSOR_USER])]
+                subscriber = broker.address(GROUNDSTATION_USER, passwords[GROUNDSTATION_USER])
+            with ChildProcess("swing-sensor", argv) as service:
+                # nice and chrt exec the service: the child's pid is the service's.
+                code = await _measure(args, broker, subscriber, imu, service)
+                if code:
+                    print(service.tail(), file=sys.stderr)
+                return code
 
 
-async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int:
+async def _measure(
+    args, broker: Broker, subscriber: BrokerAddress, imu: PtyImu, proc: ChildProcess
+) -> int:
     pid = proc.pid
     assert pid is not None
     count = int(args.duration * args.rate)
@@ -109,15 +128,18 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int
     legs: dict[int, tuple[float, float]] = {}  # sample's read time, receive time (epoch)
     duplicates = 0
     last_status = None
-    async with aiomqtt.Client(broker.host, broker.port) as client:
+    receiver = SampleReceiver()
+    judge_us: list[float] = []  # what validating one sample costs the subscriber
+    async with aiomqtt.Client(**subscriber.client_options()) as client:
         await client.subscribe(SAMPLE_TOPIC)
         await client.subscribe(STATUS_TOPIC, qos=1)
         # Ready when the service reports an open serial port.
         deadline = time.monotonic() + 15
         async for message in client.messages:
             if message.topic.matches(STATUS_TOPIC):
-                status = decode_status(bytes(message.payload))
-                if status.state == "online" and status.serial_connected:
+                got = receiver.receive(STATUS_TOPIC, message.payload, time.monotonic())
+                status = got.status
+                if status is not None and status.state == "online" and status.serial_connected:
                     break
             if time.monotonic() > deadline:
                 print("service did not come up", file=sys.stderr)
@@ -135,10 +157,15 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int
             now = time.perf_counter()
             now_wall = time.time()
             if message is not None:
-                if message.topic.matches(STATUS_TOPIC):
-                    last_status = decode_status(bytes(message.payload))
-                else:
-                    sample = decode_sample(bytes(message.payload))
+                topic = str(message.topic)
+                j0 = time.perf_counter()
+                got = receiver.receive(topic, message.payload, time.monotonic())
+                if got.kind == "sample":
+                    judge_us.append((time.perf_counter() - j0) * 1e6)
+                if got.kind == "status":
+                    last_status = got.status
+                elif got.kind == "sample" and got.sample is not None:
+                    sample = got.sample
                     k = tick_id(sample.swing_angle)
                     if k in received:
                         duplicates += 1
@@ -166,7 +193,8 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int
         print("  ticks over 3 ms (id, ms):", " ".join(f"{k}:{ms:.1f}" for k, ms in slow))
     cpu, user, system = ((b - a) / (wall1 - wall0) * 100.0 for a, b in zip(cpu0, cpu1, strict=True))
     print(
-        f"swing sensor bench: {broker.kind} on {broker.url}, {args.rate:g} Hz, {args.duration:g} s,"
+        f"swing sensor bench: {broker.kind} on {broker.url}"
+        f"{' (TLS, users, ACL)' if args.secure else ''}, {args.rate:g} Hz, {args.duration:g} s,"
         f" nice {args.nice}, fifo {args.fifo or 'no'},"
         f" load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)"
     )
@@ -192,6 +220,14 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int
         f" system {system:.1f})"
         "  goal <= 5"
     )
+    judge_us.sort()
+    counts = receiver.counts()
+    rejected = {k: v for k, v in counts.items() if k.startswith("rejected_")}
+    print(
+        f"  validation         {counts['accepted']} accepted, rejected {rejected or 0}, "
+        f"stale {counts['stale']}, unsettled {counts['unsettled']}; "
+        f"cost p50 {percentile(judge_us, 50):.1f} us p99 {percentile(judge_us, 99):.1f} us"
+    )
     print(f"  pty bytes dropped  {imu.dropped}")
     if last_status is not None:
         c = last_status.counters
@@ -199,7 +235,8 @@ async def _measure(args, broker: Broker, imu: PtyImu, proc: ChildProcess) -> int
             "  service counters   "
             + ", ".join(f"{k}={c[k]}" for k in ("frames", "checksum_failures", "samples_unsent"))
         )
-    ok = lost == 0 and percentile(latencies, 99) <= 3.0 and cpu <= 5.0
+    # A real sensor's stream must pass the receiver's checks untouched.
+    ok = lost == 0 and percentile(latencies, 99) <= 3.0 and cpu <= 5.0 and not rejected
     print(f"  verdict            {'all goals met' if ok else 'GOAL MISSED'}")
     return 0
 
@@ -219,6 +256,9 @@ def main() -> int:
         help="run the service SCHED_FIFO at this priority (root; see the systemd unit)",
     )
     parser.add_argument("--verbose", action="store_true", help="list the ticks over 3 ms")
+    parser.add_argument(
+        "--secure", action="store_true", help="TLS, users and the ACL, as deployed (mosquitto)"
+    )
     args = parser.parse_args()
     return asyncio.run(measure(args))
 

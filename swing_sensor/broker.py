@@ -7,6 +7,13 @@ with a password file and an ACL. Where mosquitto is not installed, or with
 anonymous only) as a child process instead: ``python -m swing_sensor.broker
 --port N``. Either way it waits until the broker answers an MQTT CONNECT.
 
+With ``tls=True`` mosquitto listens with TLS only, with a throwaway CA and
+server certificate made in its directory (:mod:`swing_sensor.pki`, the
+``openssl`` command); :attr:`Broker.ca_file` is the CA clients need and
+:meth:`Broker.address` the address to give them. ``users`` and ``acl`` (for
+instance :func:`swing_sensor.acl.render_acl`) make it the ground station's
+broker on loopback: the same authentication and ACL as ``deploy/groundstation/``.
+
 The broker runs as a :class:`twinlift.procs.ChildProcess` (its own process
 group, output kept, SIGTERM then SIGKILL on stop, SIGTERM if this process dies),
 like every daemon TwinLift starts.
@@ -30,20 +37,25 @@ import os
 import secrets
 import shutil
 import socket
+import ssl
 import sys
 import tempfile
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Literal
 
 from swing_sensor.errors import BrokerError
+from swing_sensor.mqtt_address import BrokerAddress, TlsSettings
+from swing_sensor.pki import make_throwaway_pki
 from twinlift.procs import ChildProcess, ChildProcessError, free_tcp_port
 
 __all__ = [
     "Broker",
     "BrokerKind",
+    "ServerTls",
     "find_mosquitto",
     "free_port",
     "mosquitto_password_hash",
@@ -95,13 +107,15 @@ def _connect_packet(client_id: str) -> bytes:
     return bytes((0x10, len(body))) + body
 
 
-def probe(host: str, port: int, timeout: float = 0.5) -> bool:
+def probe(host: str, port: int, timeout: float = 0.5, tls: ssl.SSLContext | None = None) -> bool:
     """Whether an MQTT broker answers a CONNECT with a CONNACK at ``host:port``.
 
-    A refusal (bad credentials) still counts: the broker is up.
+    A refusal (bad credentials) still counts: the broker is up. With ``tls``
+    the connection is made through that context (a TLS-only listener).
     """
     try:
-        with socket.create_connection((host, port), timeout=timeout) as s:
+        with socket.create_connection((host, port), timeout=timeout) as raw:
+            s = raw if tls is None else tls.wrap_socket(raw, server_hostname=host)
             s.settimeout(timeout)
             s.sendall(_connect_packet(f"twinlift-probe-{os.getpid()}-{secrets.token_hex(3)}"))
             reply = s.recv(4)
@@ -110,8 +124,28 @@ def probe(host: str, port: int, timeout: float = 0.5) -> bool:
                     s.sendall(b"\xe0\x00")  # DISCONNECT
                 return True
             return False
-    except OSError:
+    except OSError:  # ssl.SSLError is one
         return False
+
+
+@dataclass(frozen=True, slots=True)
+class ServerTls:
+    """The broker's TLS files (PEM).
+
+    Attributes
+    ----------
+    ca_file : Path
+        The CA that signed ``cert_file`` (given to clients; also checks client certificates).
+    cert_file, key_file : Path
+        The broker's certificate and key.
+    require_client_certificate : bool
+        Refuse clients without a certificate signed by ``ca_file``.
+    """
+
+    ca_file: Path
+    cert_file: Path
+    key_file: Path
+    require_client_certificate: bool = False
 
 
 class Broker:
@@ -131,6 +165,10 @@ class Broker:
         lines); mosquitto only.
     allow_anonymous : bool, optional
         Default: ``True`` without ``users``, ``False`` with.
+    tls : bool or ServerTls
+        ``True``: TLS only, with throwaway certificates made in the broker's
+        directory (``openssl``); a :class:`ServerTls`: with those files.
+        mosquitto only.
     start_timeout : float
         How long to wait for the broker to accept connections.
 
@@ -140,7 +178,7 @@ class Broker:
         The broker actually used (``"mosquitto"`` or ``"amqtt"``).
     host, port : str, int
     url : str
-        ``mqtt://127.0.0.1:PORT``.
+        ``mqtt://127.0.0.1:PORT`` (``mqtts://`` with TLS).
     """
 
     host = "127.0.0.1"
@@ -153,6 +191,7 @@ class Broker:
         users: Mapping[str, str] | None = None,
         acl: str | None = None,
         allow_anonymous: bool | None = None,
+        tls: bool | ServerTls = False,
         start_timeout: float = 10.0,
     ) -> None:
         if kind not in ("auto", "mosquitto", "amqtt"):
@@ -161,8 +200,13 @@ class Broker:
         if kind == "mosquitto" and self._mosquitto is None:
             raise BrokerError("mosquitto is not installed (apt install mosquitto)")
         self.kind: str = "mosquitto" if self._mosquitto else "amqtt"
-        if self.kind == "amqtt" and (users or acl or allow_anonymous is False):
-            raise BrokerError("the embedded amqtt broker supports anonymous access only")
+        if self.kind == "amqtt" and (users or acl or allow_anonymous is False or tls):
+            raise BrokerError(
+                "the embedded amqtt broker supports anonymous plain MQTT only: users, an ACL "
+                "and TLS need mosquitto (apt install mosquitto)"
+            )
+        self._tls_request = tls
+        self.tls: ServerTls | None = tls if isinstance(tls, ServerTls) else None
         self._users = dict(users or {})
         self._acl = acl
         self._allow_anonymous = (not self._users) if allow_anonymous is None else allow_anonymous
@@ -174,8 +218,22 @@ class Broker:
 
     @property
     def url(self) -> str:
-        """``mqtt://127.0.0.1:PORT``."""
-        return f"mqtt://{self.host}:{self.port}"
+        """``mqtt://127.0.0.1:PORT``, or ``mqtts://`` with TLS."""
+        return f"{'mqtts' if self._tls_request else 'mqtt'}://{self.host}:{self.port}"
+
+    @property
+    def ca_file(self) -> Path | None:
+        """The CA clients verify the broker with (TLS; known once started), else ``None``."""
+        return None if self.tls is None else self.tls.ca_file
+
+    def address(self, username: str | None = None, password: str | None = None) -> BrokerAddress:
+        """This broker for a client: host, port, TLS with :attr:`ca_file`, the credentials."""
+        tls = None
+        if self._tls_request:
+            if self.tls is None:
+                raise BrokerError("start the broker first: its certificates are made on start")
+            tls = TlsSettings(ca_file=str(self.tls.ca_file))
+        return BrokerAddress(self.host, self.port, username, password, tls)
 
     @property
     def running(self) -> bool:
@@ -200,6 +258,9 @@ class Broker:
             return self
         if self._dir is None:
             self._dir = tempfile.TemporaryDirectory(prefix="twinlift-broker-")
+        if self._tls_request is True and self.tls is None:
+            pki = make_throwaway_pki(Path(self._dir.name) / "pki")
+            self.tls = ServerTls(pki.ca_file, pki.server_cert, pki.server_key)
         # A port picked by us may be taken before the broker binds it: pick
         # another. A restart keeps its port (clients reconnect to it).
         auto_port = self.port == 0
@@ -315,13 +376,40 @@ class Broker:
             acl.write_text(self._acl if self._acl.endswith("\n") else self._acl + "\n")
             acl.chmod(0o600)
             lines.append(f"acl_file {acl}")
+        if self.tls is not None:
+            # Listener options: they follow the listener line above.
+            lines += [
+                f"cafile {self.tls.ca_file}",
+                f"certfile {self.tls.cert_file}",
+                f"keyfile {self.tls.key_file}",
+                "tls_version tlsv1.2",
+            ]
+            if self.tls.require_client_certificate:
+                lines.append("require_certificate true")
         conf = workdir / "mosquitto.conf"
         conf.write_text("\n".join(lines) + "\n")
         return conf
 
+    def _probe_context(self) -> ssl.SSLContext | None:
+        if self.tls is None:
+            return None
+        return ssl.create_default_context(cafile=str(self.tls.ca_file))
+
+    def _ready(self, tls: ssl.SSLContext | None) -> bool:
+        if self.tls is not None and self.tls.require_client_certificate:
+            # The probe has no client certificate to complete a handshake with:
+            # a listening socket is all it can check.
+            try:
+                with socket.create_connection((self.host, self.port), timeout=0.5):
+                    return True
+            except OSError:
+                return False
+        return probe(self.host, self.port, tls=tls)
+
     def _wait_ready(self, child: ChildProcess) -> None:
         deadline = time.monotonic() + self._start_timeout
         delay = 0.01
+        tls = self._probe_context()
         while time.monotonic() < deadline:
             if child.returncode is not None:
                 child.wait(1.0)  # let the reader take in its last words
@@ -329,7 +417,7 @@ class Broker:
                     f"{self.kind} exited with code {child.returncode} on port {self.port}:\n"
                     + self.log_text()[-2000:]
                 )
-            if probe(self.host, self.port):
+            if self._ready(tls):
                 return
             time.sleep(delay)  # polling with a deadline, not waiting blindly
             delay = min(delay * 2, 0.1)

@@ -24,6 +24,7 @@ from swing_sensor.calibration import compute_calibration
 from swing_sensor.config import SensorConfig, load_config, write_calibration
 from swing_sensor.errors import CalibrationError, ConfigError, NotStillError, SwingSensorError
 from swing_sensor.imu import make_decoder
+from swing_sensor.mqtt_address import ENV_PASSWORD
 from swing_sensor.payload import PayloadError
 
 __all__ = ["main"]
@@ -41,13 +42,47 @@ def _add_common(p: argparse.ArgumentParser, *, serial: bool = True) -> None:
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
+class _RefusePassword(argparse.Action):
+    """``--password``: refused without echoing the value (it would land in ps and logs)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        parser.error(
+            f"{option_string}: a password on the command line can be read by every user of "
+            f"this machine (ps, /proc) and stays in the shell's history; use --password-file "
+            f"FILE, password_file in the config, or ${ENV_PASSWORD}"
+        )
+
+
+def _add_broker(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--broker", help="mqtt://HOST:PORT or mqtts://HOST:PORT (default from config)")
+    p.add_argument("--username", help="MQTT user (default from config or $TWINLIFT_MQTT_USERNAME)")
+    p.add_argument(
+        "--password-file", metavar="FILE", help="file whose first line is the MQTT password"
+    )
+    p.add_argument("--password", action=_RefusePassword, help=argparse.SUPPRESS)
+    p.add_argument("--ca-file", metavar="PEM", help="CA of the broker's certificate (mqtts)")
+    p.add_argument("--cert-file", metavar="PEM", help="client certificate (mqtts, optional)")
+    p.add_argument("--key-file", metavar="PEM", help="key of the client certificate")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swing-sensor", description=__doc__.splitlines()[0])
+    # No abbreviations: "--password X" must never be taken for "--password-file X".
+    parser = argparse.ArgumentParser(
+        prog="swing-sensor", description=__doc__.splitlines()[0], allow_abbrev=False
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("run", help="read the IMU and publish swing samples (daemon)")
+    p = sub.add_parser(
+        "run", help="read the IMU and publish swing samples (daemon)", allow_abbrev=False
+    )
     _add_common(p)
-    p.add_argument("--broker", help="mqtt://HOST:PORT (default from config)")
+    _add_broker(p)
     p.set_defaults(func=_run)
 
     p = sub.add_parser("calibrate", help="zero the swing angle while the cargo hangs still")
@@ -67,15 +102,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_calibrate)
 
-    p = sub.add_parser("monitor", help="print the samples and status a sensor publishes")
+    p = sub.add_parser(
+        "monitor", help="print the samples and status a sensor publishes", allow_abbrev=False
+    )
     _add_common(p, serial=False)
-    p.add_argument("--broker", help="mqtt://HOST:PORT (default from config)")
+    _add_broker(p)
     p.add_argument("--count", type=int, default=0, help="stop after this many samples (0: never)")
     p.set_defaults(func=_monitor)
 
     p = sub.add_parser("broker", help="run a loopback MQTT broker (mosquitto, else amqtt)")
     p.add_argument("--kind", default="auto", choices=["auto", "mosquitto", "amqtt"])
     p.add_argument("--port", type=int, default=1883)
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        type=Path,
+        help="as the ground station's broker: TLS, the ACL, a password per identity "
+        "(mosquitto); the password files and the CA are written to DIR",
+    )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(func=_broker)
     return parser
@@ -87,6 +131,11 @@ def _config(args: argparse.Namespace) -> SensorConfig:
         port=getattr(args, "port", None),
         baud=getattr(args, "baud", None),
         broker=getattr(args, "broker", None),
+        username=getattr(args, "username", None),
+        password_file=getattr(args, "password_file", None),
+        ca_file=getattr(args, "ca_file", None),
+        cert_file=getattr(args, "cert_file", None),
+        key_file=getattr(args, "key_file", None),
     )
 
 
@@ -149,7 +198,9 @@ def _calibrate(args: argparse.Namespace) -> int:
             first_data_timeout_s=args.first_data_timeout,
         )
     )
-    date = dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    # dt.timezone.utc, not dt.UTC: that alias is Python 3.11+ (the Pi may run 3.10).
+    utc = dt.timezone.utc
+    date = dt.datetime.now(utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
     calibration = compute_calibration(
         angles, rates, replace(limits, duration_s=duration), date, rate_hz=config.rate_hz
     )
@@ -167,50 +218,23 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _monitor(args: argparse.Namespace) -> int:
-    import aiomqtt
-
-    from swing_sensor.payload import decode_sample, decode_status
+    from swing_sensor.monitor import Monitor
 
     config = _config(args)
-    broker = config.broker_address()
     sample_topic, status_topic = config.topics
+    monitor = Monitor(
+        config.broker_address(),
+        sample_topic,
+        status_topic,
+        out=sys.stdout,
+        err=sys.stderr,
+        count=args.count,
+    )
 
     async def main() -> None:
         stop = asyncio.Event()
         _install_stop(stop)
-        seen = 0
-        async with aiomqtt.Client(
-            broker.host, broker.port, username=broker.username, password=broker.password
-        ) as client:
-            await client.subscribe(sample_topic)
-            await client.subscribe(status_topic, qos=1)
-            messages = aiter(client.messages)
-            while not stop.is_set():
-                getter = asyncio.ensure_future(anext(messages))
-                stopper = asyncio.ensure_future(stop.wait())
-                done, _ = await asyncio.wait({getter, stopper}, return_when=asyncio.FIRST_COMPLETED)
-                stopper.cancel()
-                if getter not in done:
-                    getter.cancel()
-                    break
-                message = getter.result()
-                payload = bytes(message.payload)
-                try:
-                    if message.topic.matches(status_topic):
-                        print(f"status {decode_status(payload)}", flush=True)
-                        continue
-                    s = decode_sample(payload)
-                except PayloadError as exc:
-                    print(f"bad message on {message.topic}: {exc}", file=sys.stderr, flush=True)
-                    continue
-                print(
-                    f"{s.t:.3f} seq={s.seq} theta_s={s.swing_angle:+.5f} rad "
-                    f"rate={s.swing_rate:+.5f} rad/s {s.quality}",
-                    flush=True,
-                )
-                seen += 1
-                if args.count and seen >= args.count:
-                    break
+        await monitor.run(stop)
 
     asyncio.run(main())
     return EXIT_OK
@@ -220,12 +244,30 @@ def _monitor(args: argparse.Namespace) -> int:
 
 
 def _broker(args: argparse.Namespace) -> int:
+    import shutil
+
+    from swing_sensor.acl import identities, make_passwords, render_acl
     from swing_sensor.broker import Broker
+
+    if args.secure is None:
+        broker = Broker(args.kind, port=args.port)
+    else:
+        args.secure.mkdir(parents=True, exist_ok=True)
+        passwords, _files = make_passwords(args.secure, [i.username for i in identities()])
+        acl = render_acl(identities())
+        broker = Broker(args.kind, port=args.port, users=passwords, acl=acl, tls=True)
 
     async def main() -> None:
         stop = asyncio.Event()
         _install_stop(stop)
-        async with Broker(args.kind, port=args.port) as broker:
+        async with broker:
+            if broker.ca_file is not None:
+                shutil.copy(broker.ca_file, args.secure / "ca.crt")
+                print(
+                    f"users, ACL and TLS as deployed; password files USER.password and the "
+                    f"CA ca.crt in {args.secure}",
+                    flush=True,
+                )
             print(f"{broker.kind} broker at {broker.url} (Ctrl-C to stop)", flush=True)
             await stop.wait()
 

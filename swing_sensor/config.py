@@ -11,19 +11,21 @@ See ``swing_sensor/deploy/swing-sensor.toml`` for an annotated example.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import re
 import stat
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
-from urllib.parse import unquote, urlsplit
 
 from swing_sensor.calibration import Calibration, StillnessLimits
 from swing_sensor.errors import ConfigError
 from swing_sensor.imu import DECODERS
+from swing_sensor.mqtt_address import BrokerAddress, broker_address, parse_broker_url
 from swing_sensor.payload import DEFAULT_PREFIX, topics
 from twinlift.tables import Table, parse_toml, read_toml
 
@@ -36,57 +38,17 @@ __all__ = [
     "write_calibration",
 ]
 
-
-@dataclass(frozen=True, slots=True)
-class BrokerAddress:
-    """Where the MQTT broker is, parsed from ``mqtt://[user[:password]@]host[:port]``."""
-
-    host: str
-    port: int = 1883
-    username: str | None = None
-    password: str | None = None
-
-    @property
-    def url(self) -> str:
-        """The URL without credentials (safe to log)."""
-        return f"mqtt://{self.host}:{self.port}"
+log = logging.getLogger(__name__)
 
 
-def parse_broker_url(url: str, key: str = "broker", source: str | None = None) -> BrokerAddress:
-    """Parse an ``mqtt://`` URL.
-
-    Raises
-    ------
-    ConfigError
-        If the scheme is not ``mqtt``, the host is missing or the port is invalid;
-        naming ``key`` (the config key or the option) and ``source``.
-    """
+def _broker_url(value: object) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"must be a string, got {value!r}")
     try:
-        return _broker_address(url)
-    except ValueError as exc:
-        raise ConfigError(key, str(exc), source) from None
-
-
-def _broker_address(url: object) -> BrokerAddress:
-    if not isinstance(url, str) or not url:
-        raise ValueError(f"expected a URL like mqtt://127.0.0.1:1883, got {url!r}")
-    parts = urlsplit(url)
-    if parts.scheme != "mqtt":
-        raise ValueError(f"scheme must be 'mqtt' (TLS is not supported), got {url!r}")
-    if not parts.hostname:
-        raise ValueError(f"missing host in {url!r}")
-    try:
-        port = parts.port or 1883
-    except ValueError:
-        raise ValueError(f"invalid port in {url!r}") from None
-    if parts.path not in ("", "/") or parts.query or parts.fragment:
-        raise ValueError(f"unexpected path or query in {url!r}")
-    return BrokerAddress(
-        host=parts.hostname,
-        port=port,
-        username=unquote(parts.username) if parts.username else None,
-        password=unquote(parts.password) if parts.password is not None else None,
-    )
+        parse_broker_url(value)
+    except ConfigError as exc:
+        raise ValueError(exc.message) from None
+    return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,15 +62,19 @@ class SensorConfig:
     baud : int
         Serial baud rate (WitMotion default 9600; TwinLift's IMUs run 115200).
     broker : str
-        MQTT broker URL, ``mqtt://host:port``.
+        MQTT broker URL, ``mqtt://host:port`` or ``mqtts://host:port`` (TLS).
     topic_prefix : str
         Topics are ``PREFIX/sample`` and ``PREFIX/status``.
     client_id : str
         MQTT client identifier.
     username, password : str or None
-        MQTT credentials (override those in the URL).
+        MQTT credentials (override those in the URL; see
+        :mod:`swing_sensor.mqtt_address` for the order of the sources).
     password_file : str or None
         File whose first line is the MQTT password (keeps it out of this file).
+    ca_file, cert_file, key_file : str or None
+        TLS (``mqtts://``): the CA of the broker's certificate, and an optional
+        client certificate with its key.
     imu : str
         IMU driver (:data:`swing_sensor.imu.DECODERS`).
     rate_hz : float
@@ -133,6 +99,9 @@ class SensorConfig:
     username: str | None = None
     password: str | None = None
     password_file: str | None = None
+    ca_file: str | None = None
+    cert_file: str | None = None
+    key_file: str | None = None
     imu: str = "witmotion"
     rate_hz: float = 100.0
     status_interval_s: float = 1.0
@@ -157,7 +126,7 @@ class SensorConfig:
         """Validate a table already wrapped in a :class:`~twinlift.tables.Table`."""
         default = cls()
         broker = t.string("broker", default.broker, non_empty=True)
-        t.convert("broker", broker, _broker_address)
+        t.convert("broker", broker, _broker_url)
         config = cls(
             port=t.string("port", default.port, non_empty=True),
             baud=t.integer("baud", default.baud, lo=50),
@@ -167,6 +136,9 @@ class SensorConfig:
             username=t.string("username", "") or None,
             password=t.string("password", "") or None,
             password_file=t.string("password_file", "") or None,
+            ca_file=t.string("ca_file", "") or None,
+            cert_file=t.string("cert_file", "") or None,
+            key_file=t.string("key_file", "") or None,
             imu=t.choice("imu", default.imu, sorted(DECODERS)),
             rate_hz=t.positive("rate_hz", default.rate_hz),
             status_interval_s=t.positive("status_interval_s", default.status_interval_s),
@@ -177,28 +149,43 @@ class SensorConfig:
         t.done(allowed=["calibration"])
         return config
 
-    def broker_address(self) -> BrokerAddress:
-        """The broker with the configured credentials applied.
+    def broker_address(self, env: Mapping[str, str] | None = None) -> BrokerAddress:
+        """The broker with credentials and TLS applied (see :mod:`swing_sensor.mqtt_address`).
+
+        Parameters
+        ----------
+        env
+            Where ``$TWINLIFT_MQTT_USERNAME`` / ``$TWINLIFT_MQTT_PASSWORD`` are
+            looked up (default ``os.environ``).
 
         Raises
         ------
         ConfigError
-            If ``password_file`` cannot be read.
+            If ``password_file`` cannot be read or a TLS file does not load.
         """
-        address = parse_broker_url(self.broker)
-        password = self.password if self.password is not None else address.password
-        if self.password_file:
-            try:
-                password = Path(self.password_file).read_text().splitlines()[0]
-            except (OSError, IndexError) as exc:
-                raise ConfigError(
-                    "password_file", f"cannot read {self.password_file}: {exc}"
-                ) from None
-        return replace(
-            address,
-            username=self.username if self.username is not None else address.username,
-            password=password,
+        source = None if self.path is None else str(self.path)
+        address = broker_address(
+            self.broker,
+            username=self.username,
+            password=self.password,
+            password_file=self.password_file,
+            ca_file=self.ca_file,
+            cert_file=self.cert_file,
+            key_file=self.key_file,
+            env=env,
+            source=source,
         )
+        in_file = self.password is not None or parse_broker_url(self.broker).password is not None
+        if in_file and self.password_file is None and self.path is not None:
+            mode = _mode(self.path)
+            if mode is not None and mode & 0o077:
+                log.warning(
+                    "%s holds the MQTT password and other users can read it (mode %04o): "
+                    "move it to a password_file with mode 600",
+                    self.path,
+                    mode,
+                )
+        return address
 
     def with_overrides(self, **overrides: Any) -> SensorConfig:
         """A copy with the non-``None`` ``overrides`` applied (command-line options)."""
@@ -207,13 +194,21 @@ class SensorConfig:
             return self
         merged = replace(self, **kept)
         if "broker" in kept:
-            parse_broker_url(merged.broker, key="--broker")
+            # A command line is readable by every user: no password in it.
+            parse_broker_url(merged.broker, key="--broker", allow_password=False)
         return merged
 
     @property
     def topics(self) -> tuple[str, str]:
         """``(sample_topic, status_topic)``."""
         return topics(self.topic_prefix)
+
+
+def _mode(path: Path) -> int | None:
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except OSError:
+        return None
 
 
 def _topic_prefix(value: object) -> str:

@@ -36,12 +36,27 @@ Topics (``PREFIX`` defaults to ``twinlift/swing``, configurable):
 ``PREFIX/status`` (:data:`STATUS_TOPIC`), QoS 1, retained, about once a second
 and on every (re)connection; the broker publishes the last will
 ``{"v": 1, "state": "offline"}`` if the service vanishes. See :class:`SwingStatus`.
+
+Receiving (:func:`decode_sample`, :func:`decode_status`) never trusts the
+sender: the size is checked before parsing (:data:`MAX_SAMPLE_BYTES`,
+:data:`MAX_STATUS_BYTES`), then the nesting depth (a sample is a flat object,
+a status has one nested object; one level more is parsed so that the error
+names the field, anything deeper is refused unparsed), every number literal is bounded
+(:data:`MAX_INT_DIGITS`, :data:`MAX_NUMBER_CHARS`: no huge integer reaches
+``int()`` or ``float()``), duplicate keys are refused, and the values must be
+physical: ``|swing_angle| <= pi/2`` (:data:`MAX_SWING_ANGLE`), ``|swing_rate|``
+within the IMU's full scale (:data:`MAX_SWING_RATE`), ``0 <= t <`` :data:`MAX_SENSOR_TIME`.
+Whatever the bytes, the only exception is :class:`PayloadError`, whose
+``reason`` says which rule refused them (for counters). Order, duplicates,
+freshness and the sensor's clock are the stream's business:
+:mod:`swing_sensor.receiver` and :mod:`swing_sensor.clock`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -49,6 +64,13 @@ from swing_sensor.errors import SwingSensorError
 
 __all__ = [
     "DEFAULT_PREFIX",
+    "MAX_INT_DIGITS",
+    "MAX_NUMBER_CHARS",
+    "MAX_SAMPLE_BYTES",
+    "MAX_SENSOR_TIME",
+    "MAX_STATUS_BYTES",
+    "MAX_SWING_ANGLE",
+    "MAX_SWING_RATE",
     "PAYLOAD_VERSION",
     "QUALITIES",
     "SAMPLE_SCHEMA",
@@ -57,8 +79,10 @@ __all__ = [
     "STATUS_SCHEMA",
     "STATUS_TOPIC",
     "PayloadError",
+    "RejectReason",
     "SwingSample",
     "SwingStatus",
+    "check_sample_ranges",
     "decode_sample",
     "decode_status",
     "encode_sample",
@@ -77,9 +101,49 @@ QUALITIES: tuple[str, ...] = ("ok", "degraded", "uncalibrated")
 State = Literal["online", "offline"]
 STATES: tuple[str, ...] = ("online", "offline")
 
+#: Largest sample accepted, bytes. The encoder's largest is under 200 (every
+#: field at its longest); the limit leaves room for another encoder's spacing.
+MAX_SAMPLE_BYTES = 512
+#: Largest status accepted, bytes (the service's is under 1.5 kB).
+MAX_STATUS_BYTES = 4096
+#: Digits of the longest integer literal accepted: 2**63 - 1 has 19. A longer
+#: one never reaches ``int()`` (quadratic, and beyond 4300 digits a ValueError)
+#: or ``float()`` (OverflowError beyond about 309 digits).
+MAX_INT_DIGITS = 19
+#: Characters of the longest non-integer number literal (``repr`` of a float: at most 24).
+MAX_NUMBER_CHARS = 32
+#: |theta_s| beyond 90 degrees puts the cargo above its cables' attachment line.
+MAX_SWING_ANGLE = math.pi / 2.0
+#: The IMU's full scale (WitMotion 0x52: 2000 deg/s): it cannot report a faster rate.
+MAX_SWING_RATE = math.radians(2000.0)
+#: 2**33 s after the Unix epoch (year 2242): beyond it ``t`` is not seconds (milliseconds?).
+MAX_SENSOR_TIME = float(2**33)
+_MAX_SEQ = 2**63 - 1
+_MAX_COUNTERS = 64
+_MAX_STRING = 256
+
+RejectReason = Literal[
+    "oversized", "not_json", "too_deep", "huge_number", "version", "invalid", "out_of_range"
+]
+
 
 class PayloadError(SwingSensorError, ValueError):
-    """A payload is not a valid swing-sensor message; the message names the field."""
+    """A payload is not a valid swing-sensor message; the message names the field.
+
+    Parameters
+    ----------
+    message
+        What is wrong, naming the message kind and the field.
+    reason
+        Which rule refused it, for counting: ``oversized`` (before parsing),
+        ``not_json``, ``too_deep`` (nesting), ``huge_number`` (a number literal
+        too long to convert), ``version``, ``invalid`` (missing, unknown,
+        duplicated or mistyped field) or ``out_of_range`` (not physical).
+    """
+
+    def __init__(self, message: str, reason: RejectReason = "invalid") -> None:
+        super().__init__(message)
+        self.reason: RejectReason = reason
 
 
 def topics(prefix: str = DEFAULT_PREFIX) -> tuple[str, str]:
@@ -105,10 +169,25 @@ SAMPLE_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
         "v": {"const": PAYLOAD_VERSION, "description": "format version"},
-        "t": {"type": "number", "description": "sensor timestamp, Unix epoch s"},
-        "seq": {"type": "integer", "minimum": 0, "description": "sample counter"},
-        "swing_angle": {"type": "number", "description": "theta_s, rad"},
-        "swing_rate": {"type": "number", "description": "d theta_s / dt, rad/s"},
+        "t": {
+            "type": "number",
+            "minimum": 0,
+            "exclusiveMaximum": MAX_SENSOR_TIME,
+            "description": "sensor timestamp, Unix epoch s",
+        },
+        "seq": {"type": "integer", "minimum": 0, "maximum": _MAX_SEQ, "description": "counter"},
+        "swing_angle": {
+            "type": "number",
+            "minimum": -MAX_SWING_ANGLE,
+            "maximum": MAX_SWING_ANGLE,
+            "description": "theta_s, rad",
+        },
+        "swing_rate": {
+            "type": "number",
+            "minimum": -MAX_SWING_RATE,
+            "maximum": MAX_SWING_RATE,
+            "description": "d theta_s / dt, rad/s",
+        },
         "quality": {"enum": list(QUALITIES)},
     },
     "required": ["v", "t", "seq", "swing_angle", "swing_rate", "quality"],
@@ -118,7 +197,11 @@ SAMPLE_SCHEMA: dict[str, Any] = {
 
 @dataclass(frozen=True, slots=True)
 class SwingSample:
-    """One swing-angle measurement (see the module docstring for the fields)."""
+    """One swing-angle measurement (see the module docstring for the fields).
+
+    The constructor checks types and finiteness (the sensor builds samples);
+    the physical ranges are the receiver's check (:func:`check_sample_ranges`).
+    """
 
     t: float
     seq: int
@@ -128,7 +211,8 @@ class SwingSample:
     v: int = PAYLOAD_VERSION
 
     def __post_init__(self) -> None:
-        _check_sample_fields(
+        # The fields are the dataclass's own: their values are what needs checking.
+        _check_sample_values(
             {
                 "v": self.v,
                 "t": self.t,
@@ -138,6 +222,11 @@ class SwingSample:
                 "quality": self.quality,
             }
         )
+        # Checked numbers (an int from JSON, say) are stored as floats.
+        for name in ("t", "swing_angle", "swing_rate"):
+            value = getattr(self, name)
+            if type(value) is not float:
+                object.__setattr__(self, name, float(value))
 
 
 def _is_number(x: object) -> bool:
@@ -156,15 +245,16 @@ def _require_finite(d: dict[str, Any], name: str, where: str) -> float:
 
 def _check_version(d: dict[str, Any], where: str) -> None:
     if "v" not in d:
-        raise PayloadError(f"{where}: missing field 'v' (format version)")
+        raise PayloadError(f"{where}: missing field 'v' (format version)", "version")
     v = d["v"]
     if not isinstance(v, int) or isinstance(v, bool) or v != PAYLOAD_VERSION:
         raise PayloadError(
-            f"{where}: field 'v' is {v!r}, this receiver understands version {PAYLOAD_VERSION}"
+            f"{where}: field 'v' is {v!r}, this receiver understands version {PAYLOAD_VERSION}",
+            "version",
         )
 
 
-def _check_sample_fields(d: dict[str, Any]) -> None:
+def _check_sample_keys(d: dict[str, Any]) -> None:
     where = "swing sample"
     _check_version(d, where)
     for name in SAMPLE_SCHEMA["required"]:
@@ -173,6 +263,11 @@ def _check_sample_fields(d: dict[str, Any]) -> None:
     extra = sorted(set(d) - set(SAMPLE_SCHEMA["properties"]))
     if extra:
         raise PayloadError(f"{where}: unknown field {extra[0]!r}")
+
+
+def _check_sample_values(d: dict[str, Any]) -> None:
+    where = "swing sample"
+    _check_version(d, where)
     for name in ("t", "swing_angle", "swing_rate"):
         _require_finite(d, name, where)
     seq = d["seq"]
@@ -184,11 +279,133 @@ def _check_sample_fields(d: dict[str, Any]) -> None:
         )
 
 
-def _parse_object(payload: bytes | bytearray | str, where: str) -> dict[str, Any]:
+def check_sample_ranges(sample: SwingSample) -> SwingSample:
+    """``sample`` if its values are physical; the receiver's check after decoding.
+
+    Raises
+    ------
+    PayloadError
+        With ``reason="out_of_range"``, naming the field, its value and the range.
+    """
+    where = "swing sample"
+    if not -MAX_SWING_ANGLE <= sample.swing_angle <= MAX_SWING_ANGLE:
+        raise PayloadError(
+            f"{where}: field 'swing_angle' is {sample.swing_angle!r} rad, outside "
+            f"[-{MAX_SWING_ANGLE:.6f}, {MAX_SWING_ANGLE:.6f}] rad (+-90 deg)",
+            "out_of_range",
+        )
+    if not -MAX_SWING_RATE <= sample.swing_rate <= MAX_SWING_RATE:
+        raise PayloadError(
+            f"{where}: field 'swing_rate' is {sample.swing_rate!r} rad/s, beyond the IMU's "
+            f"full scale +-{MAX_SWING_RATE:.4f} rad/s (2000 deg/s)",
+            "out_of_range",
+        )
+    if not 0.0 <= sample.t < MAX_SENSOR_TIME:
+        raise PayloadError(
+            f"{where}: field 't' is {sample.t!r}, outside [0, {MAX_SENSOR_TIME:.0f}) "
+            "(Unix epoch seconds, not milliseconds)",
+            "out_of_range",
+        )
+    if sample.seq > _MAX_SEQ:
+        raise PayloadError(f"{where}: field 'seq' is beyond 2**63 - 1", "out_of_range")
+    return sample
+
+
+# -- parsing untrusted bytes ------------------------------------------------------------
+
+# A JSON string literal: what the depth scan must skip (brackets inside strings).
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
+def _bounded_int(text: str) -> int:
+    digits = len(text) - (text[0] == "-")
+    if digits > MAX_INT_DIGITS:
+        raise PayloadError(
+            f"integer literal of {digits} digits (at most {MAX_INT_DIGITS} accepted)",
+            "huge_number",
+        )
+    return int(text)
+
+
+def _bounded_float(text: str) -> float:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise PayloadError(
+            f"number literal of {len(text)} characters (at most {MAX_NUMBER_CHARS} accepted)",
+            "huge_number",
+        )
+    return float(text)
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json keeps the last of duplicated keys, other parsers the first: refuse the ambiguity.
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise PayloadError(f"duplicate field {key!r}")
+            seen.add(key)
+    return d
+
+
+# One decoder for every message: building it per call costs more than the parse.
+_DECODER = json.JSONDecoder(
+    parse_int=_bounded_int, parse_float=_bounded_float, object_pairs_hook=_unique_keys
+)
+
+
+def _too_deep(text: str, max_depth: int) -> bool:
+    """Whether ``text`` nests objects/arrays deeper than ``max_depth`` (strings skipped)."""
+    if text.count("{") + text.count("[") <= max_depth:
+        return False  # the usual case, decided without a scan
+    depth = 0
+    for ch in _JSON_STRING.sub('""', text):
+        if ch in "{[":
+            depth += 1
+            if depth > max_depth:
+                return True
+        elif ch in "}]":
+            depth -= 1
+    return False
+
+
+def _parse_object(payload: object, where: str, max_bytes: int, max_depth: int) -> dict[str, Any]:
+    if isinstance(payload, str):
+        try:
+            data = payload.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise PayloadError(f"{where}: not UTF-8 text ({exc.reason})", "not_json") from None
+    elif isinstance(payload, bytes | bytearray | memoryview):
+        data = bytes(payload)
+    else:
+        raise PayloadError(
+            f"{where}: payload of type {type(payload).__name__}, expected bytes", "not_json"
+        )
+    # Before anything looks inside: no size-dependent cost beyond this.
+    if len(data) > max_bytes:
+        raise PayloadError(
+            f"{where}: {len(data)} bytes, larger than the {max_bytes} accepted", "oversized"
+        )
     try:
-        obj = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PayloadError(f"{where}: not JSON ({exc})") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise PayloadError(
+            f"{where}: not JSON (not UTF-8 at byte {exc.start})", "not_json"
+        ) from None
+    if _too_deep(text, max_depth):
+        raise PayloadError(
+            f"{where}: nested deeper than {max_depth} levels (no such message exists)",
+            "too_deep",
+        )
+    try:
+        obj = _DECODER.decode(text)
+    except PayloadError as exc:
+        raise PayloadError(f"{where}: {exc}", exc.reason) from None
+    except json.JSONDecodeError as exc:
+        raise PayloadError(f"{where}: not JSON ({exc})", "not_json") from None
+    except (ValueError, RecursionError, OverflowError) as exc:
+        # Belt and braces: the checks above leave none of these to happen.
+        raise PayloadError(f"{where}: not JSON ({type(exc).__name__}: {exc})", "not_json") from None
     if not isinstance(obj, dict):
         raise PayloadError(f"{where}: expected a JSON object, got {type(obj).__name__}")
     return obj
@@ -206,24 +423,29 @@ def encode_sample(sample: SwingSample) -> bytes:
     )
 
 
-def decode_sample(payload: bytes | bytearray | str) -> SwingSample:
-    """Parse and validate one sample message.
+def decode_sample(payload: bytes | bytearray | memoryview | str) -> SwingSample:
+    """Parse and validate one sample message from an untrusted sender.
 
     Raises
     ------
     PayloadError
-        If the payload is not JSON, has the wrong version, misses a field or
-        a field has the wrong type or value; the message names the field.
+        The only exception, whatever the payload: too large, not JSON, nested,
+        a number literal too long, the wrong version, a missing, unknown,
+        duplicated or mistyped field, or a value out of its physical range.
+        The message names the field; ``reason`` names the rule.
     """
-    d = _parse_object(payload, "swing sample")
-    _check_sample_fields(d)
-    return SwingSample(
-        t=float(d["t"]),
-        seq=d["seq"],
-        swing_angle=float(d["swing_angle"]),
-        swing_rate=float(d["swing_rate"]),
-        quality=d["quality"],
-        v=d["v"],
+    # A sample is flat; one level more parses, so that the error can name the field.
+    d = _parse_object(payload, "swing sample", MAX_SAMPLE_BYTES, 2)
+    _check_sample_keys(d)  # the values: checked by the constructor
+    return check_sample_ranges(
+        SwingSample(
+            t=d["t"],
+            seq=d["seq"],
+            swing_angle=d["swing_angle"],
+            swing_rate=d["swing_rate"],
+            quality=d["quality"],
+            v=d["v"],
+        )
     )
 
 
@@ -279,7 +501,8 @@ class SwingStatus:
         ``garbage_bytes``, ``resyncs``, ``unknown_types``, ``samples``,
         ``samples_published``, ``samples_unsent``, ``rate_missing``,
         ``ticks_missed``, ``serial_reconnects``, ``serial_open_failures``,
-        ``broker_reconnects``, ``broker_connect_failures``, ``processing_errors``).
+        ``broker_reconnects``, ``broker_connect_failures``, ``broker_session_errors``,
+        ``processing_errors``, ``serial_reader_errors``).
     """
 
     state: State
@@ -319,16 +542,17 @@ def encode_status(status: SwingStatus) -> bytes:
     return json.dumps(d, separators=(",", ":")).encode()
 
 
-def decode_status(payload: bytes | bytearray | str) -> SwingStatus:
-    """Parse and validate one status message.
+def decode_status(payload: bytes | bytearray | memoryview | str) -> SwingStatus:
+    """Parse and validate one status message from an untrusted sender.
 
     Raises
     ------
     PayloadError
-        Naming the offending field.
+        The only exception, whatever the payload (see :func:`decode_sample`),
+        naming the offending field.
     """
     where = "swing status"
-    d = _parse_object(payload, where)
+    d = _parse_object(payload, where, MAX_STATUS_BYTES, 3)  # counters, plus one (see above)
     _check_version(d, where)
     extra = sorted(set(d) - set(STATUS_SCHEMA["properties"]))
     if extra:
@@ -344,14 +568,25 @@ def decode_status(payload: bytes | bytearray | str) -> SwingStatus:
         if name in d and not isinstance(d[name], bool):
             raise PayloadError(f"{where}: field {name!r} must be a boolean, got {d[name]!r}")
     for name in ("port", "calibration_date"):
-        if d.get(name) is not None and not isinstance(d[name], str):
-            raise PayloadError(f"{where}: field {name!r} must be a string, got {d[name]!r}")
+        value = d.get(name)
+        if value is not None and not isinstance(value, str):
+            raise PayloadError(f"{where}: field {name!r} must be a string, got {value!r}")
+        if isinstance(value, str) and len(value) > _MAX_STRING:
+            raise PayloadError(
+                f"{where}: field {name!r} is {len(value)} characters long (at most {_MAX_STRING})",
+                "out_of_range",
+            )
     counters = d.get("counters", {})
     if not isinstance(counters, dict):
         raise PayloadError(f"{where}: field 'counters' must be an object")
+    if len(counters) > _MAX_COUNTERS:
+        raise PayloadError(
+            f"{where}: field 'counters' has {len(counters)} entries (at most {_MAX_COUNTERS})",
+            "out_of_range",
+        )
     for key, value in counters.items():
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise PayloadError(f"{where}: field 'counters.{key}' must be an integer >= 0")
+            raise PayloadError(f"{where}: field 'counters.{key[:64]}' must be an integer >= 0")
     return SwingStatus(
         state=d["state"],
         t=float(d["t"]) if "t" in d else None,

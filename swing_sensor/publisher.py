@@ -8,10 +8,17 @@ while paho has nothing queued (the normal case) :class:`SamplePublisher` sends
 the PUBLISH packet on its socket at once; otherwise it goes through paho's
 queue, which keeps the byte stream in order. Everything else (connection,
 will, status, keepalive, disconnection) stays aiomqtt's.
+
+Over TLS paho's socket is an ``ssl.SSLSocket``: ``send`` encrypts and writes a
+whole record or raises ``SSLWantWriteError``/``SSLWantReadError``. OpenSSL
+then expects the same bytes again, which is what handing the message to paho
+does (it builds the identical packet and retries it when the socket is
+writable).
 """
 
 from __future__ import annotations
 
+import ssl
 from typing import TYPE_CHECKING
 
 from swing_sensor.errors import SwingSensorError
@@ -102,8 +109,8 @@ class SamplePublisher:
             packet = publish_packet(self._topic_bytes, payload)
             try:
                 sent = sock.send(packet)
-            except BlockingIOError:
-                sent = 0
+            except (BlockingIOError, ssl.SSLWantWriteError, ssl.SSLWantReadError):
+                sent = 0  # paho takes it (the same bytes) and writes it when it can
             except OSError:
                 return MQTT_ERR_CONN_LOST
             if sent == len(packet):

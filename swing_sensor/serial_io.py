@@ -215,7 +215,8 @@ class SerialReader:
 
 
 async def _wait(stop: asyncio.Event, seconds: float) -> None:
-    with contextlib.suppress(TimeoutError):
+    # asyncio.TimeoutError is TimeoutError only since Python 3.11 (the Pi may run 3.10).
+    with contextlib.suppress(asyncio.TimeoutError):
         await asyncio.wait_for(stop.wait(), timeout=seconds)
 
 
@@ -273,7 +274,7 @@ async def collect(
                 f"no IMU data on {port} within {first_data_timeout_s:g} s "
                 f"(wrong port or baud rate, or the IMU is not streaming?)"
             )
-        with contextlib.suppress(TimeoutError):
+        with contextlib.suppress(asyncio.TimeoutError):  # not TimeoutError on Python 3.10
             await asyncio.wait_for(asyncio.shield(done), timeout=duration_s)
         if done.done() and done.result():
             raise SerialPortError(f"serial port {port}: {done.result()}")

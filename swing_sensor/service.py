@@ -19,6 +19,7 @@ are published. Each outage is logged once when it starts and once when it ends.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -95,6 +96,8 @@ class SwingService:
         )
         self.mqtt_connected = self._session.connected
         self.serial_connected = asyncio.Event()
+        #: Failures of the serial reader itself (bugs; each logged, then it is restarted).
+        self.serial_reader_errors = 0
         self._rate_window = (time.monotonic(), 0)
         self._rate_hz = 0.0
 
@@ -140,10 +143,12 @@ class SwingService:
         counters.update(asdict(self._counters))
         counters["broker_reconnects"] = self._session.reconnects
         counters["broker_connect_failures"] = self._session.connect_failures
+        counters["broker_session_errors"] = self._session.session_errors
         counters["ticks_missed"] = self._estimator.ticks_missed
         counters["serial_reconnects"] = self._reader.reconnects
         counters["serial_open_failures"] = self._reader.open_failures
         counters["processing_errors"] = self._reader.callback_errors
+        counters["serial_reader_errors"] = self.serial_reader_errors
         cal = self.config.calibration
         return SwingStatus(
             state="online",
@@ -169,7 +174,7 @@ class SwingService:
             self.config.topics[0],
             "calibrated" if self.config.calibration else "UNCALIBRATED",
         )
-        serial_task = asyncio.create_task(self._reader.run(stop), name="swing-serial")
+        serial_task = asyncio.create_task(self._serial(stop), name="swing-serial")
         relay = asyncio.create_task(self._relay_stop(stop), name="swing-stop")
         try:
             await self._session.run(stop)
@@ -177,6 +182,25 @@ class SwingService:
             stop.set()
             await serial_task
             relay.cancel()
+
+    async def _serial(self, stop: asyncio.Event) -> None:
+        """The serial reader, restarted if it ever fails (it handles port trouble itself:
+        this is for bugs, which must not stop the samples without a word)."""
+        delay = 0.1
+        while not stop.is_set():
+            try:
+                await self._reader.run(stop)
+                return
+            except Exception:
+                self.serial_reader_errors += 1
+                if self.serial_reader_errors == 1:
+                    log.exception("serial reader failed; restarting it")
+                else:
+                    log.error("serial reader failed again (%d so far)", self.serial_reader_errors)
+                self.serial_connected.clear()
+                with contextlib.suppress(asyncio.TimeoutError):  # not TimeoutError on 3.10
+                    await asyncio.wait_for(stop.wait(), timeout=delay)
+                delay = min(2 * delay, 2.0)
 
     async def _relay_stop(self, stop: asyncio.Event) -> None:
         # The session sleeps on its own wake-up event only; a stop must wake it too.

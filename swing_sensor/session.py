@@ -7,6 +7,14 @@ connected it offers a :class:`~swing_sensor.publisher.SamplePublisher` for the
 samples, which the serial side uses directly. Each outage is logged once when it
 starts and once when it ends; a clean stop publishes ``offline`` itself (the
 will covers crashes only).
+
+With an ``mqtts://`` broker the TLS context is made once, when the session is
+created: a CA or certificate file that does not load is a configuration error
+at start, not a retry forever. A refused certificate or password is an outage
+like any other (the broker may be fixed while the sensor runs). An unexpected
+exception while connected is logged with its traceback, counted
+(``session_errors``) and followed by a reconnection: it never ends the
+session silently.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ from collections.abc import Callable
 
 import aiomqtt
 
-from swing_sensor.config import BrokerAddress
+from swing_sensor.mqtt_address import BrokerAddress
 from swing_sensor.payload import SwingStatus, encode_status, offline_status
 from swing_sensor.publisher import SamplePublisher
 
@@ -58,6 +66,13 @@ class BrokerSession:
         Connections after the first.
     connect_failures : int
         Failed connection attempts and lost connections.
+    session_errors : int
+        Unexpected exceptions while connected (each logged, then a reconnection).
+
+    Raises
+    ------
+    ConfigError
+        If a TLS file of ``broker`` does not load.
     """
 
     def __init__(
@@ -84,8 +99,10 @@ class BrokerSession:
         self.publisher: SamplePublisher | None = None
         self.reconnects = 0
         self.connect_failures = 0
+        self.session_errors = 0
         self._publish_error: int | None = None
         self._wake = asyncio.Event()
+        self._tls_context = broker.tls.context() if broker.tls is not None else None
 
     def lost(self, rc: int) -> None:
         """A sample could not be published (MQTT error ``rc``): reconnect."""
@@ -100,10 +117,7 @@ class BrokerSession:
     def _client(self) -> aiomqtt.Client:
         will = aiomqtt.Will(self._status_topic, encode_status(offline_status()), qos=1, retain=True)
         return aiomqtt.Client(
-            self.broker.host,
-            self.broker.port,
-            username=self.broker.username,
-            password=self.broker.password,
+            **self.broker.client_options(self._tls_context),
             identifier=self._client_id,
             will=will,
             keepalive=self._keepalive_s,
@@ -162,6 +176,23 @@ class BrokerSession:
                         url,
                         exc,
                         _BACKOFF_CAP_S,
+                    )
+            except Exception:
+                # A bug must not end the session: say so (with the traceback the
+                # first time), count it, and start afresh with a new connection.
+                self.connected.clear()
+                self.publisher = None
+                self.session_errors += 1
+                if down_since is None:
+                    down_since = time.monotonic()
+                    unsent_at_outage = self._unsent()
+                if self.session_errors == 1:
+                    log.exception("broker session to %s failed; reconnecting", url)
+                else:
+                    log.error(
+                        "broker session to %s failed again (%d so far); reconnecting",
+                        url,
+                        self.session_errors,
                     )
             # asyncio.TimeoutError is TimeoutError only since Python 3.11.
             with contextlib.suppress(asyncio.TimeoutError, TimeoutError):

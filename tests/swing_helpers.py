@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
+import os
 import random
+import subprocess
 import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -22,8 +25,10 @@ import pytest
 from swing_sensor import witmotion as wm
 from swing_sensor.broker import Broker, find_mosquitto
 from swing_sensor.config import SensorConfig
+from swing_sensor.mqtt_address import BrokerAddress
 from swing_sensor.payload import SwingSample, SwingStatus, decode_sample, decode_status
 from swing_sensor.pty_imu import PtyImu, tick_frames
+from swing_sensor.receiver import Received, SampleReceiver
 from swing_sensor.service import SwingService
 
 T = TypeVar("T")
@@ -213,3 +218,125 @@ def reference_ticks(data: bytes) -> list[tuple[float, float | None]]:
     from swing_sensor.imu import WitMotionDecoder
 
     return [(k.angle_y, k.rate_y) for k in WitMotionDecoder().feed(data, 0.0)]
+
+
+# -- clients in processes of their own (security acceptance tests) ---------------------------
+
+_PUBLISHER = r"""
+import asyncio, json, os, sys, time
+import aiomqtt
+from swing_sensor.mqtt_address import BrokerAddress, TlsSettings
+from swing_sensor.payload import SwingSample, encode_sample
+
+spec = json.loads(sys.stdin.read())
+tls = TlsSettings(spec["ca_file"]) if spec.get("ca_file") else None
+password = os.environ.get("TWINLIFT_MQTT_PASSWORD")  # never on the command line
+address = BrokerAddress(spec["host"], spec["port"], spec.get("username"), password, tls)
+
+
+async def main():
+    last = None
+    try:
+        async with aiomqtt.Client(**address.client_options(), timeout=5) as client:
+            for step in spec["steps"]:
+                if "sample" in step:
+                    s = step["sample"]
+                    t = time.time() + s.get("dt", 0.0)
+                    sample = SwingSample(t=t, seq=s["seq"], swing_angle=s.get("angle", 0.01),
+                                         swing_rate=0.0, quality="ok")
+                    last = payload = encode_sample(sample)
+                elif "repeat_last" in step:
+                    payload = last
+                else:
+                    payload = bytes.fromhex(step["hex"])
+                await client.publish(step["topic"], payload, qos=step.get("qos", 1),
+                                     retain=step.get("retain", False))
+                if step.get("sleep"):
+                    await asyncio.sleep(step["sleep"])
+        print(json.dumps({"outcome": "published"}))
+    except aiomqtt.MqttError as exc:
+        print(json.dumps({"outcome": "refused", "error": str(exc)}))
+
+
+asyncio.run(main())
+"""
+
+
+def publish_from_process(
+    address: BrokerAddress, steps: list[dict[str, Any]], *, password: str | None = None
+) -> dict[str, Any]:
+    """Publish ``steps`` (QoS 1 unless told) from a process of its own; its outcome.
+
+    A step is ``{"topic", "hex"}`` (raw bytes), ``{"topic", "sample": {"seq", "dt"}}``
+    (a valid sample stamped ``time.time() + dt`` when sent) or ``{"topic",
+    "repeat_last": True}``, with an optional ``"sleep"`` after it. The outcome is
+    ``{"outcome": "published"}`` (every PUBACK came: the broker took them, which
+    says nothing about the ACL) or ``{"outcome": "refused", "error": ...}``.
+    """
+    spec = {
+        "host": address.host,
+        "port": address.port,
+        "username": address.username,
+        "ca_file": None if address.tls is None else address.tls.ca_file,
+        "steps": steps,
+    }
+    env = dict(os.environ)
+    env.pop("TWINLIFT_MQTT_PASSWORD", None)
+    if password is not None:
+        env["TWINLIFT_MQTT_PASSWORD"] = password
+    r = subprocess.run(
+        [sys.executable, "-c", _PUBLISHER],
+        input=json.dumps(spec),  # on stdin: steps may exceed an argument's 128 KiB
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def hex_steps(topic: str, *payloads: bytes) -> list[dict[str, Any]]:
+    """Raw publishes of ``payloads`` on ``topic``."""
+    return [{"topic": topic, "hex": p.hex()} for p in payloads]
+
+
+class GroundStationView:
+    """What a subscriber sees: every raw message, and each judged by a SampleReceiver."""
+
+    def __init__(self, client: aiomqtt.Client, receiver: SampleReceiver) -> None:
+        self.client = client
+        self.receiver = receiver
+        self.raw: list[tuple[str, bytes, float]] = []  # topic, payload, arrival (monotonic)
+        self.received: list[Received] = []
+
+    async def collect(self) -> None:
+        async for message in self.client.messages:
+            now = time.monotonic()
+            payload = bytes(message.payload)  # type: ignore[arg-type]
+            self.raw.append((str(message.topic), payload, now))
+            self.received.append(self.receiver.receive(str(message.topic), payload, now))
+
+    def payloads(self, topic: str | None = None) -> list[bytes]:
+        return [p for t, p, _ in self.raw if topic is None or t == topic]
+
+    async def wait_for(self, payload: bytes, timeout: float = 10.0) -> None:
+        await wait_until(lambda: payload in self.payloads(), timeout, f"message {payload!r}")
+
+
+@contextlib.asynccontextmanager
+async def ground_station_view(
+    address: BrokerAddress, topics: list[str], receiver: SampleReceiver | None = None
+) -> AsyncIterator[GroundStationView]:
+    """A subscriber to ``topics`` with ``address``'s identity, collecting in the background."""
+    async with aiomqtt.Client(**address.client_options()) as client:
+        for topic in topics:
+            await client.subscribe(topic, qos=1)
+        view = GroundStationView(client, receiver or SampleReceiver())
+        task = asyncio.create_task(view.collect())
+        try:
+            yield view
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                await task

@@ -21,6 +21,7 @@ from swing_sensor.broker import Broker, find_mosquitto, probe
 from swing_sensor.calibration import Calibration
 from swing_sensor.config import SensorConfig
 from swing_sensor.errors import BrokerError
+from swing_sensor.mqtt_address import BrokerAddress, TlsSettings
 
 pytest_plugins = ["swing_fixtures"]
 
@@ -36,7 +37,10 @@ USERS = {"cargo": "pi-secret", "gs": "laptop-secret"}
 
 
 async def round_trip(broker: Broker, topic: str = "t/x", **kw) -> bytes:
-    async with aiomqtt.Client(broker.host, broker.port, **kw) as client:
+    """Publish and receive one message; ``kw``: aiomqtt options (``client_options()`` too)."""
+    kw.setdefault("hostname", broker.host)
+    kw.setdefault("port", broker.port)
+    async with aiomqtt.Client(**kw) as client:
         await client.subscribe(topic)
         await client.publish(topic, b"ping")
         async for message in client.messages:
@@ -176,3 +180,87 @@ def test_mosquitto_lookup_honours_the_override(monkeypatch, tmp_path):
     monkeypatch.delenv("TWINLIFT_MOSQUITTO")
     monkeypatch.setenv("PATH", str(tmp_path))
     assert find_mosquitto() == str(fake)
+
+
+# -- TLS, client certificates, the ACL --------------------------------------------------------
+
+
+@requires_mosquitto
+def test_tls_broker_serves_clients_with_its_ca_and_refuses_the_rest(tmp_path):
+    from swing_sensor.pki import make_throwaway_pki
+
+    other = make_throwaway_pki(tmp_path / "other")  # a CA the broker never saw
+    with Broker("mosquitto", tls=True) as broker:
+        assert broker.url == f"mqtts://127.0.0.1:{broker.port}" and broker.ca_file.exists()
+        good = broker.address()
+        assert run(round_trip(broker, **good.client_options())) == b"ping"
+        wrong = BrokerAddress(broker.host, broker.port, tls=TlsSettings(str(other.ca_file)))
+        with pytest.raises(aiomqtt.MqttError, match="CERTIFICATE_VERIFY_FAILED"):
+            run(round_trip(broker, **wrong.client_options()))
+        # Plain MQTT on the TLS port gets no CONNACK.
+        assert not probe(broker.host, broker.port)
+
+
+@requires_mosquitto
+def test_a_broker_can_require_client_certificates(tmp_path):
+    from swing_sensor.broker import ServerTls
+    from swing_sensor.pki import make_throwaway_pki
+
+    pki = make_throwaway_pki(tmp_path / "pki", clients=["twinlift-swing"])
+    tls = ServerTls(pki.ca_file, pki.server_cert, pki.server_key, require_client_certificate=True)
+    cert, key = pki.clients["twinlift-swing"]
+    with Broker("mosquitto", tls=tls) as broker:
+        with_cert = TlsSettings(str(pki.ca_file), str(cert), str(key))
+        address = BrokerAddress(broker.host, broker.port, tls=with_cert)
+        assert run(round_trip(broker, **address.client_options())) == b"ping"
+        with pytest.raises(aiomqtt.MqttError):
+            run(round_trip(broker, **broker.address().client_options()))
+
+
+def test_the_embedded_broker_refuses_tls_and_addresses_need_a_started_broker():
+    with pytest.raises(BrokerError, match="need mosquitto"):
+        Broker("amqtt", tls=True)
+    if find_mosquitto() is not None:
+        with pytest.raises(BrokerError, match="start the broker first"):
+            Broker("mosquitto", tls=True).address()
+
+
+def test_the_acl_grants_each_identity_its_topics_only():
+    import onboard.status
+    from swing_sensor.acl import (
+        GROUNDSTATION_USER,
+        SENSOR_USER,
+        identities,
+        render_acl,
+        router_topics,
+        router_user,
+    )
+
+    # The router topics are onboard's own (swing_sensor may not import onboard).
+    for name in ("q1", "router2"):
+        assert router_topics(name) == (
+            onboard.status.status_topic(name),
+            onboard.status.event_topic(name),
+        )
+    ids = {i.username: i for i in identities(routers=["q1"])}
+    assert set(ids) == {SENSOR_USER, router_user("q1"), GROUNDSTATION_USER}
+    assert ids[SENSOR_USER].write == ("twinlift/swing/sample", "twinlift/swing/status")
+    assert ids[SENSOR_USER].read == () and ids[GROUNDSTATION_USER].write == ()
+    assert set(ids[GROUNDSTATION_USER].read) == {
+        "twinlift/swing/sample",
+        "twinlift/swing/status",
+        *router_topics("q1"),
+    }
+    text = render_acl(identities(routers=["q1"]))
+    assert "#" not in "".join(line for line in text.splitlines() if not line.startswith("#"))
+    assert "pattern" not in text and "readwrite" not in text
+
+
+def test_generated_passwords_are_private_files(tmp_path):
+    from swing_sensor.acl import make_passwords
+
+    passwords, files = make_passwords(tmp_path, ["a", "b"])
+    assert passwords["a"] != passwords["b"] and len(passwords["a"]) >= 32
+    for user, path in files.items():
+        assert path.read_text() == passwords[user] + "\n"
+        assert path.stat().st_mode & 0o777 == 0o600

@@ -26,6 +26,11 @@ def test_the_shipped_example_config_is_valid():
     config = load_config(EXAMPLE)
     assert config.port == "/dev/ttyUSB0"
     assert config.baud == 115200
+    # Secure by default: TLS to the laptop's broker, the password in a file of its own.
+    assert config.broker == "mqtts://192.168.1.10:8883"
+    assert (config.username, config.password) == ("twinlift-swing", None)
+    assert config.password_file == "/etc/twinlift/mqtt-password"
+    assert config.ca_file == "/etc/twinlift/mqtt-ca.crt"
     assert config.topics == ("twinlift/swing/sample", "twinlift/swing/status")
     assert config.calibration is None
     assert config.path == EXAMPLE
@@ -44,7 +49,7 @@ def test_defaults_without_a_file():
         ({"baud": 0}, "baud", "0 is outside the allowed range [50, inf]"),
         ({"prot": "/dev/ttyUSB0"}, "prot", "unknown key (did you mean 'port'?)"),
         ({"port": ""}, "port", "must not be empty"),
-        ({"broker": "http://x"}, "broker", "scheme must be 'mqtt'"),
+        ({"broker": "http://x"}, "broker", "scheme must be 'mqtt' or 'mqtts' (TLS)"),
         ({"broker": "mqtt://:1883"}, "broker", "missing host"),
         ({"broker": "mqtt://h:99999"}, "broker", "invalid port"),
         ({"topic_prefix": "a/#"}, "topic_prefix", "without wildcards"),
@@ -227,3 +232,104 @@ def test_the_systemd_unit_matches_the_readme():
     readme = (EXAMPLE.parent.parent / "README.md").read_text()
     assert "install -d -o twinlift /etc/twinlift" in readme
     assert "install -d -o twinlift /etc/twinlift" in unit
+
+
+# -- credentials and TLS --------------------------------------------------------------------
+
+
+def test_mqtts_urls_mean_tls_on_8883_and_the_password_stays_out_of_repr():
+    a = parse_broker_url("mqtts://gs.local")
+    assert (a.port, a.url, a.tls is not None) == (8883, "mqtts://gs.local:8883", True)
+    b = parse_broker_url("mqtt://u:hunter2@h")
+    assert "hunter2" not in repr(b) and b.password == "hunter2"
+
+
+def test_the_password_comes_from_file_then_environment_then_config(tmp_path):
+    secret = tmp_path / "pw"
+    secret.write_text("from-file\n")
+    secret.chmod(0o600)
+    env = {"TWINLIFT_MQTT_PASSWORD": "from-env", "TWINLIFT_MQTT_USERNAME": "env-user"}
+    base = {"broker": "mqtt://url-user:from-url@h"}
+    with_file = SensorConfig.from_dict({**base, "password_file": str(secret), "password": "cfg"})
+    assert with_file.broker_address(env).password == "from-file"
+    in_config = SensorConfig.from_dict({**base, "password": "cfg"})
+    assert in_config.broker_address(env).password == "from-env"
+    assert in_config.broker_address({}).password == "cfg"
+    assert SensorConfig.from_dict(base).broker_address({}).password == "from-url"
+    # The username: the config's, then the environment's, then the URL's.
+    assert in_config.broker_address(env).username == "env-user"
+    assert SensorConfig.from_dict({**base, "username": "u"}).broker_address(env).username == "u"
+    assert SensorConfig.from_dict(base).broker_address({}).username == "url-user"
+
+
+def test_a_password_on_the_command_line_is_refused_without_echoing_it(capsys):
+    with pytest.raises(ConfigError) as info:
+        SensorConfig().with_overrides(broker="mqtt://cargo:hunter2@10.0.0.2")
+    assert info.value.key == "--broker" and "hunter2" not in str(info.value)
+    assert "password file" in info.value.message
+    from swing_sensor import cli
+
+    assert cli.main(["run", "--broker", "mqtt://cargo:hunter2@10.0.0.2"]) == 2
+    err = capsys.readouterr().err
+    assert "--broker: a password on the command line" in err and "hunter2" not in err
+    # --password is refused without echoing its value ...
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["run", "--password", "hunter2"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--password: a password on the command line" in err and "hunter2" not in err
+    # ... and no abbreviation is ever taken for --password-file (whose errors name the path).
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["monitor", "--passw", "hunter2"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments" in err and "cannot read" not in err
+
+
+def test_secret_files_readable_by_others_are_used_with_a_warning(tmp_path, caplog):
+    secret = tmp_path / "pw"
+    secret.write_text("s3cret\n")
+    secret.chmod(0o644)
+    config = SensorConfig.from_dict({"password_file": str(secret)})
+    with caplog.at_level("WARNING"):
+        assert config.broker_address({}).password == "s3cret"
+    assert any(f"chmod 600 {secret}" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    secret.chmod(0o600)
+    with caplog.at_level("WARNING"):
+        config.broker_address({})
+    assert not caplog.records
+    # A password written into a config file that others can read: said too.
+    conf = tmp_path / "s.toml"
+    conf.write_text('password = "inline"\n')
+    conf.chmod(0o644)
+    with caplog.at_level("WARNING"):
+        assert load_config(conf).broker_address({}).password == "inline"
+    assert any("move it to a password_file" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize(
+    ("d", "key", "problem"),
+    [
+        ({"ca_file": "/x/ca.crt"}, "ca_file", "is not mqtts://"),
+        ({"broker": "mqtts://h", "key_file": "/x/k"}, "key_file", "needs its cert_file"),
+        ({"broker": "mqtts://h", "ca_file": "/nonexistent/ca.crt"}, "ca_file", "cannot load"),
+        ({"broker": "mqtts://h", "cert_file": "/nonexistent/c.crt"}, "cert_file", "cannot load"),
+        ({"password_file": "/nonexistent/pw"}, "password_file", "cannot read"),
+    ],
+)
+def test_bad_credentials_or_tls_files_name_the_key(d, key, problem):
+    with pytest.raises(ConfigError) as info:
+        SensorConfig.from_dict(d).broker_address({})
+    assert info.value.key == key and problem in info.value.message
+
+
+def test_an_empty_password_file_or_a_ca_that_is_not_a_certificate_is_named(tmp_path):
+    empty = tmp_path / "pw"
+    empty.write_text("")
+    with pytest.raises(ConfigError, match="is empty"):
+        SensorConfig.from_dict({"password_file": str(empty)}).broker_address({})
+    junk = tmp_path / "ca.crt"
+    junk.write_text("not a certificate\n")
+    with pytest.raises(ConfigError, match=f"ca_file: cannot load {junk}"):
+        SensorConfig.from_dict({"broker": "mqtts://h", "ca_file": str(junk)}).broker_address({})

@@ -370,6 +370,45 @@ def test_a_processing_failure_is_counted_and_reading_goes_on(imu, broker, caplog
     assert angles == pytest.approx([0.2] * 5 + [0.3], abs=ANGLE_LSB)
 
 
+def test_a_failing_serial_reader_is_reported_and_restarted(imu, broker, caplog, monkeypatch):
+    from swing_sensor.serial_io import SerialReader
+
+    config = config_for(imu, broker, calibration=Calibration(0.0, "d"))
+    original = SerialReader._read_until_lost
+    calls = {"n": 0}
+
+    async def fails_once(self, ser, stop):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("a bug in the serial reader")
+        return await original(self, ser, stop)
+
+    monkeypatch.setattr(SerialReader, "_read_until_lost", fails_once)
+
+    async def scenario():
+        async with subscribed(broker) as sub:
+            from swing_sensor.service import SwingService
+
+            service = SwingService(config)
+            stop = asyncio.Event()
+            task = asyncio.create_task(service.run(stop))
+            try:
+                await asyncio.wait_for(service.mqtt_connected.wait(), 5)
+                await wait_until(lambda: calls["n"] >= 2, 5, "the reader restarted")
+                await asyncio.wait_for(service.serial_connected.wait(), 5)
+                await stream_ticks(imu, [0.2] * 5, [0.0] * 5)
+                await sub.wait_samples(5)
+                return service.status()
+            finally:
+                stop.set()
+                await asyncio.wait_for(task, 10)
+
+    status = run(scenario())
+    assert status.counters["serial_reader_errors"] == 1
+    logged = [r for r in caplog.records if "serial reader failed" in r.getMessage()]
+    assert len(logged) == 1 and logged[0].exc_info is not None
+
+
 def _decode_publish(packet: bytes) -> tuple[int, bytes, bytes]:
     """(header byte, topic, payload) of an MQTT PUBLISH packet, QoS 0."""
     length, shift, i = 0, 0, 1
