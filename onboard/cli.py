@@ -1,7 +1,10 @@
-"""``onboard``: the companion-computer daemon.
+"""``onboard``: the companion-computer daemon and its signing tools.
 
-Subcommand ``router``: MAVLink router between the flight controller and the
-ground station(s), with the offboard setpoint watchdog. See onboard/README.md.
+``onboard router``: the MAVLink router between the flight controller and the
+ground station(s), with the offboard setpoint watchdog and MAVLink 2 signing on
+the WiFi hop; with ``--role ground``, the same router on the ground-station
+laptop, between MAVSDK and the vehicle. ``onboard keygen PATH``: a new signing
+key file. See onboard/README.md.
 """
 
 from __future__ import annotations
@@ -14,24 +17,32 @@ import logging
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from onboard.config import (
     STATUS_INTERVAL_BOUNDS,
     WATCHDOG_BOUNDS,
+    Role,
     RouterConfig,
+    SigningConfig,
     check_option,
     load_config,
     parse_mqtt_url,
 )
 from onboard.endpoints import parse_endpoint
 from onboard.errors import ConfigError, OnboardError
+from onboard.keys import check_key_path, generate_key_file
+from onboard.launch import READY
+from onboard.signing import key_fingerprint
 from onboard.watchdog import Failsafe
 from twinlift.tables import Table
 
+if TYPE_CHECKING:
+    from onboard.router import Router
+
 log = logging.getLogger("onboard")
 
-READY = "onboard: ready"
+__all__ = ["READY", "add_router_arguments", "config_from_args", "main", "ready_line"]
 
 
 def _number(text: str) -> float:
@@ -45,17 +56,54 @@ def _number(text: str) -> float:
 def add_router_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``onboard router``."""
     p.add_argument(
+        "--role",
+        choices=[r.value for r in Role],
+        help="vehicle (companion computer, the default) or ground (laptop, between MAVSDK "
+        "and one vehicle)",
+    )
+    p.add_argument(
+        "--local",
+        metavar="ENDPOINT",
+        help="the trusted side: the flight controller (vehicle role) or MAVSDK (ground role); "
+        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT",
+    )
+    p.add_argument(
+        "--network",
+        metavar="ENDPOINT",
+        action="append",
+        help="the signed WiFi side (repeat for more): the ground station(s), or the vehicle "
+        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT",
+    )
+    p.add_argument(
         "--fc",
         metavar="ENDPOINT",
-        help="flight controller: serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, "
-        "udp:HOST:PORT (= udpin)",
+        help="vehicle role: the flight controller, same as --local (udp:HOST:PORT = udpin)",
     )
     p.add_argument(
         "--gcs",
         metavar="ENDPOINT",
         action="append",
-        help="ground station (repeat for more): udpout:HOST:PORT, udpin:HOST:PORT, "
-        "udp:HOST:PORT (= udpout)",
+        help="vehicle role: a ground station, same as --network (udp:HOST:PORT = udpout)",
+    )
+    p.add_argument(
+        "--key",
+        metavar="PATH",
+        help="signing key file (onboard keygen PATH): sign the network side, verify what "
+        "comes from it",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no MAVLink signing at all (reported loudly in the status and as STATUSTEXT)",
+    )
+    p.add_argument(
+        "--link-id", type=int, metavar="N", help="link id of the router's signatures (0-255)"
+    )
+    p.add_argument(
+        "--sign-local",
+        action="store_true",
+        help="vehicle role: the flight controller holds the key too (SETUP_SIGNING): sign "
+        "what goes to it",
     )
     p.add_argument(
         "--config",
@@ -102,10 +150,18 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
     cfg = load_config(args.config) if args.config else RouterConfig()
     # Field name -> new value; the values are checked here, replace() only assembles.
     changes: dict[str, Any] = {}
-    if args.fc:
-        changes["fc"] = parse_endpoint(args.fc, side="fc", key="--fc")
-    if args.gcs:
-        changes["gcs"] = tuple(parse_endpoint(g, side="gcs", key="--gcs") for g in args.gcs)
+    role = Role(args.role) if args.role else cfg.role
+    changes["role"] = role
+    local = _side_option(args.local, args.fc, "--local", "--fc", role)
+    if local:
+        changes["local"] = parse_endpoint(local[1], side=role.local_side, key=local[0])
+    network = _side_option(args.network, args.gcs, "--network", "--gcs", role)
+    if network:
+        option, texts = network
+        changes["network"] = tuple(
+            parse_endpoint(g, side=role.network_side, key=option) for g in texts
+        )
+    changes["signing"] = _signing_from_args(args, cfg)
     if args.name:
         changes["name"] = args.name
     if args.sysid is not None:
@@ -133,13 +189,67 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
     if wd:
         changes["watchdog"] = dataclasses.replace(cfg.watchdog, **wd)
     cfg = dataclasses.replace(cfg, **changes)
-    if cfg.fc is None:
-        raise ConfigError("--fc", "a flight-controller endpoint is required (option or router.fc)")
-    if not cfg.gcs:
-        raise ConfigError(
-            "--gcs", "at least one ground-station endpoint is required (option or router.gcs)"
-        )
+    cfg.check()
     return cfg
+
+
+def _side_option(
+    new: Any, old: Any, new_name: str, old_name: str, role: Role
+) -> tuple[str, Any] | None:
+    # (option, value) of one side, given under its new name or the vehicle role's old one.
+    if old and role is Role.GROUND:
+        raise ConfigError(
+            old_name,
+            f"in the ground role the sides are --local (MAVSDK) and --network (the vehicle): "
+            f"use {new_name}",
+        )
+    if old and new:
+        raise ConfigError(new_name, f"give {new_name} or {old_name}, not both")
+    if new:
+        return new_name, new
+    if old:
+        return old_name, old
+    return None
+
+
+def _signing_from_args(args: argparse.Namespace, cfg: RouterConfig) -> SigningConfig:
+    signing = cfg.signing
+    changes: dict[str, Any] = {}
+    if args.key:
+        changes["key"] = check_key_path(args.key, "--key")
+        changes["insecure"] = False  # the option wins over the file
+    if args.insecure:
+        if args.key:
+            raise ConfigError("--insecure", "give --key or --insecure, not both")
+        changes["insecure"] = True
+        changes["key"] = None
+    if args.link_id is not None:
+        link = Table({"--link-id": args.link_id}, error=ConfigError)
+        changes["link_id"] = link.integer("--link-id", lo=0, hi=255)
+    if args.sign_local:
+        changes["sign_local"] = True
+    return dataclasses.replace(signing, **changes)
+
+
+def ready_line(router: Router) -> str:
+    """``onboard: ready ...``: the endpoints as opened, under the role's names, and signing.
+
+    The vehicle role keeps the names ``fc=`` and ``gcs=`` that scripts parse today.
+    """
+    local, network = router.local_address, ",".join(router.network_addresses)
+    if router.role is Role.VEHICLE:
+        sides = f"fc={local} gcs={network}"
+    else:
+        sides = f"local={local} network={network}"
+    signing = "on" if router.hop.enabled else "off"
+    return f"{READY} {sides} role={router.role.value} signing={signing}"
+
+
+def keygen(path: Path, force: bool) -> int:
+    """``onboard keygen``: write a new key file; print where and its fingerprint."""
+    secret = generate_key_file(path, force=force, key="PATH")
+    print(f"onboard: key written to {path} (mode 0600), fingerprint {key_fingerprint(secret)}")
+    return 0
 
 
 async def run_router(cfg: RouterConfig, status_file: Path | None = None) -> int:
@@ -161,9 +271,9 @@ async def run_router(cfg: RouterConfig, status_file: Path | None = None) -> int:
             extras.append(
                 loop.create_task(write_status_file(router, status_file, cfg.status_interval_s))
             )
-        print(f"{READY} fc={router.fc_address} gcs={','.join(router.gcs_addresses)}", flush=True)
+        print(ready_line(router), flush=True)
         await stop.wait()
-        log.info("stopping: %s | %s", router.up.summary(), router.down.summary())
+        log.info("stopping: %s", router.summary())
         for task in extras:
             task.cancel()
         for task in extras:
@@ -178,14 +288,21 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``onboard`` console script."""
     parser = argparse.ArgumentParser(prog="onboard", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    add_router_arguments(sub.add_parser("router", help="MAVLink router with the offboard watchdog"))
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=getattr(logging, args.log_level),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
+    add_router_arguments(
+        sub.add_parser("router", help="MAVLink router with signing and the offboard watchdog")
     )
+    gen = sub.add_parser("keygen", help="write a new signing key file (mode 0600)")
+    gen.add_argument("path", metavar="PATH", type=Path, help="the key file to write")
+    gen.add_argument("--force", action="store_true", help="replace an existing file")
+    args = parser.parse_args(argv)
     try:
+        if args.command == "keygen":
+            return keygen(args.path, args.force)
+        logging.basicConfig(
+            level=getattr(logging, args.log_level),
+            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+            stream=sys.stderr,
+        )
         cfg = config_from_args(args)
         return asyncio.run(run_router(cfg, args.status_file))
     except ConfigError as exc:

@@ -6,7 +6,9 @@ Syntax (the same on the command line and in the config file)
     Listen on HOST:PORT (PORT 0: any free port, reported in the ready line);
     send to whoever sent the last datagram (like PX4 SITL or a
     mavlink-router server endpoint). Nothing is sent before the first
-    datagram arrives.
+    datagram arrives. On a signed side, only a datagram with a verified frame
+    moves the peer (:attr:`Link.peer_needs_proof`): one forged datagram must
+    not divert the vehicle's link to an attacker.
 ``udpout:HOST:PORT``
     Send to HOST:PORT from an ephemeral port; accept replies on it.
 ``udp:HOST:PORT``
@@ -140,6 +142,9 @@ class Link:
         self._on_data = on_data
         self._on_state = on_state
         self.internal_errors = 0
+        #: Learn the peer only from datagrams the router vouches for
+        #: (:meth:`accept_sender`), not from any datagram (a ``udpin`` on a signed side).
+        self.peer_needs_proof = False
         #: Send errors that ``send`` could not report by returning ``False``:
         #: short serial writes, ICMP errors reported later (the caller counts
         #: the ``False`` returns).
@@ -167,6 +172,9 @@ class Link:
     def address(self) -> str:
         """The endpoint as actually opened (real port for ``udpin:...:0``)."""
         return str(self.spec)
+
+    def accept_sender(self) -> None:
+        """The datagram being delivered was genuine: its sender may become the peer."""
 
     async def open(self) -> None:  # pragma: no cover - interface
         raise NotImplementedError
@@ -229,6 +237,7 @@ class UdpLink(Link):
             (spec.host, spec.port) if spec.kind == "udpout" else None
         )
         self._local: tuple[str, int] | None = None
+        self._sender: tuple[str, int] | None = None
 
     @property
     def address(self) -> str:
@@ -266,8 +275,15 @@ class UdpLink(Link):
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.spec.kind == "udpin":
-            self._peer = addr
+            if self.peer_needs_proof:
+                self._sender = addr  # the router calls accept_sender() if it is genuine
+            else:
+                self._peer = addr
         self.deliver(data)
+
+    def accept_sender(self) -> None:
+        if self.spec.kind == "udpin" and self._sender is not None:
+            self._peer = self._sender
 
     def send(self, data: bytes) -> bool:
         transport = self._transport

@@ -8,8 +8,8 @@ covers the base fields only). A wrong length field shows up as a CRC failure
 or, at the end of a datagram, as a truncated frame.
 
 The *original bytes* of a valid frame are returned so the router can forward
-them unchanged (a signed frame keeps its signature: it is passed through, not
-checked, because the router holds no key).
+them unchanged. A signed frame keeps its signature; checking it is
+:mod:`onboard.signing`'s job, not the framer's.
 
 Frames whose id is in ``decode`` are also decoded by pymavlink (the router
 needs the fields of HEARTBEAT, setpoints and commands); the others are only
@@ -62,6 +62,11 @@ def payload_offset(msgid: int, field: str) -> int:
             return offset
         offset += struct.calcsize("<" + count + code)
     raise KeyError(f"{msgtype.msgname} has no field {field!r}")
+
+
+def crc_extra(msgid: int) -> bytes | None:
+    """The CRC_EXTRA byte of message ``msgid`` (``None`` if our dialect does not know it)."""
+    return _CRC_EXTRA.get(msgid)
 
 
 def x25_crc(data: bytes) -> int:

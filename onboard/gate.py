@@ -178,12 +178,15 @@ class OffboardGate:
         if old != msg.custom_mode:
             log.info("flight controller mode %s", describe_custom_mode(msg.custom_mode))
 
-    def from_gcs(self, now: float, frame: Frame, out: list[bytes]) -> bool:
+    def from_gcs(
+        self, now: float, frame: Frame, out: list[bytes], *, authenticated: bool = False
+    ) -> bool:
         """A frame from a ground station: add to ``out`` what goes to the FC for it.
 
         That is the frame itself, preceded by the station's newest setpoint for an
         OFFBOARD request that takes over after a trip (PX4 accepts OFFBOARD only with
-        a current setpoint). ``False``: the watchdog withholds it.
+        a current setpoint). ``False``: the watchdog withholds it. ``authenticated``:
+        its signature checked out (a take-over needs that).
         """
         raw = frame.raw
         mid = frame.msgid
@@ -193,7 +196,9 @@ class OffboardGate:
             if vehicle == 0 or setpoint_target(frame) in (0, vehicle):
                 self._latest_setpoint[frame.sysid] = raw
                 content = setpoint_content(frame)
-                if not watchdog.on_setpoint(now, frame.sysid, content, frame.compid, mid):
+                if not watchdog.on_setpoint(
+                    now, frame.sysid, content, frame.compid, mid, authenticated=authenticated
+                ):
                     return False
             out.append(raw)
             return True
@@ -205,7 +210,7 @@ class OffboardGate:
             if msg.type == mavlink.MAV_TYPE_GCS:
                 watchdog.on_gcs_heartbeat(now, frame.sysid)
         elif is_offboard_request(msg):
-            decision = watchdog.on_offboard_request(now, frame.sysid)
+            decision = watchdog.on_offboard_request(now, frame.sysid, authenticated=authenticated)
             if decision is ModeRequestDecision.REFUSE:
                 return False
             primer = self._latest_setpoint.get(frame.sysid)
@@ -246,7 +251,7 @@ class OffboardGate:
             0.0,
             0.0,
         )
-        sent = self._send_fc(self._own.to_fc(msg))
+        sent = self._send_fc(self._own.to_local(msg))
         if action.attempt == 1:
             # Measured here, at the send: from the last good signal (the last
             # changed setpoint, for a freeze) to the failsafe command on the wire.

@@ -17,11 +17,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
-from onboard.framing import Frame, payload_offset
+from onboard.framing import Frame, crc_extra, payload_offset, x25_crc
 from twinlift.px4 import MainMode, is_offboard
 
 __all__ = [
     "COMMAND_IDS",
+    "encode_v2",
     "INSPECTED",
     "SETPOINT_IDS",
     "STATUSTEXT_LEN",
@@ -116,8 +117,39 @@ def statustext_messages(severity: int, data: bytes, text_id: int) -> list[Any]:
     ]
 
 
+def encode_v2(msgid: int, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """A MAVLink 2 frame from raw payload bytes (for fields newer than pymavlink's dialect).
+
+    Trailing zero bytes are dropped, as MAVLink 2 senders do (one byte stays).
+    """
+    extra = crc_extra(msgid)
+    if extra is None:
+        raise ValueError(f"message id {msgid} is unknown")
+    body = payload.rstrip(b"\x00") or payload[:1]
+    header = bytes(
+        (
+            0xFD,
+            len(body),
+            0,
+            0,
+            seq & 0xFF,
+            sysid,
+            compid,
+            msgid & 0xFF,
+            msgid >> 8 & 0xFF,
+            msgid >> 16,
+        )
+    )
+    crc = x25_crc(header[1:] + body + extra)
+    return header + body + crc.to_bytes(2, "little")
+
+
 class OwnFrames:
     """Encoder of the router's own frames: one identity, one sequence per side.
+
+    The sides are the router's (:mod:`onboard.router`): *local* (the flight
+    controller, or MAVSDK in the ground role) and *network* (the WiFi hop, where
+    the hop re-signs and re-sequences them anyway).
 
     Parameters
     ----------
@@ -128,26 +160,33 @@ class OwnFrames:
     """
 
     def __init__(self, sysid: int, compid: int) -> None:
-        self._fc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self._gcs = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._local = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._network = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.compid = compid
 
     @property
     def sysid(self) -> int:
         """The system id the frames carry (learned from the vehicle when not configured)."""
-        return int(self._fc.srcSystem)
+        return int(self._local.srcSystem)
 
     @sysid.setter
     def sysid(self, sysid: int) -> None:
-        self._fc.srcSystem = self._gcs.srcSystem = sysid
+        self._local.srcSystem = self._network.srcSystem = sysid
 
-    def to_fc(self, msg: Any) -> bytes:
-        """``msg`` encoded for the flight-controller link."""
-        return self._pack(self._fc, msg)
+    def to_local(self, msg: Any) -> bytes:
+        """``msg`` encoded for the local link (the flight controller, or MAVSDK)."""
+        return self._pack(self._local, msg)
 
-    def to_gcs(self, msg: Any) -> bytes:
-        """``msg`` encoded for the ground-station links."""
-        return self._pack(self._gcs, msg)
+    def to_network(self, msg: Any) -> bytes:
+        """``msg`` encoded for the network links (the ground stations, or the vehicle)."""
+        return self._pack(self._network, msg)
+
+    def raw_to_network(self, msgid: int, payload: bytes) -> bytes:
+        """A frame of raw ``payload`` for the network links (TIMESYNC with its target fields)."""
+        mav = self._network
+        frame = encode_v2(msgid, payload, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        return frame
 
     @staticmethod
     def _pack(mav: Any, msg: Any) -> bytes:

@@ -4,7 +4,8 @@
 a link that went down): each goes to the log, to every ground station as
 STATUSTEXT (``onboard: ...``), into the ring of recent events of the JSON status,
 and to the listeners (the MQTT status output). The periodic counters go to the
-ground stations as NAMED_VALUE_INT.
+ground stations as NAMED_VALUE_INT. In the ground role the one who hears the
+router is MAVSDK, on its local side.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
-from onboard.messages import STATUSTEXT_LEN, OwnFrames, statustext_messages
+from onboard.messages import STATUSTEXT_LEN, statustext_messages
 
 __all__ = ["Event", "Reporter"]
 
@@ -40,22 +41,24 @@ class Reporter:
 
     Parameters
     ----------
-    own
-        Encoder of the router's own frames.
-    send_gcs
-        Sends one frame to every ground station.
+    encode
+        Encodes one of the router's own messages for the side that hears the router
+        (:meth:`OwnFrames.to_network` in the vehicle role: the ground stations;
+        :meth:`OwnFrames.to_local` in the ground role: MAVSDK).
+    send
+        Sends one frame there.
     clock
         Monotonic clock in seconds; event times count from :meth:`start`.
     """
 
     def __init__(
         self,
-        own: OwnFrames,
-        send_gcs: Callable[[bytes], None],
+        encode: Callable[[Any], bytes],
+        send: Callable[[bytes], object],
         clock: Callable[[], float],
     ) -> None:
-        self._own = own
-        self._send_gcs = send_gcs
+        self._encode = encode
+        self._send = send
         self._clock = clock
         self.started_at = clock()
         self._events: deque[Event] = deque(maxlen=_KEPT_EVENTS)
@@ -83,13 +86,17 @@ class Reporter:
         log.log(_log_level(severity), "%s", text)
         event: Event = {"t": round(self.uptime_s(), 3), "severity": severity, "text": text}
         self._events.append(event)
-        for msg in self._statustext(severity, f"onboard: {text}"):
-            self._send_gcs(self._own.to_gcs(msg))
+        self.announce(severity, text)
         for listener in self._listeners:
             try:
                 listener(event)
             except Exception:  # a broken status output must not stop the router
                 log.exception("status listener failed")
+
+    def announce(self, severity: int, text: str) -> None:
+        """Send ``text`` as STATUSTEXT only: a reminder, not an event (the ring keeps events)."""
+        for msg in self._statustext(severity, f"onboard: {text}"):
+            self._send(self._encode(msg))
 
     def _statustext(self, severity: int, text: str) -> list[Any]:
         data = text.encode("utf-8", "replace")
@@ -104,4 +111,4 @@ class Reporter:
             msg = mavlink.MAVLink_named_value_int_message(
                 boot_ms, name.encode(), int(value) & 0x7FFFFFFF
             )
-            self._send_gcs(self._own.to_gcs(msg))
+            self._send(self._encode(msg))

@@ -20,17 +20,23 @@ class SourceCounters:
 
 @dataclass(slots=True)
 class DirectionCounters:
-    """Traffic in one direction (``fc_to_gcs`` or ``gcs_to_fc``).
+    """Traffic in one direction (``from_local`` or ``from_network``).
 
     ``seq_gaps`` counts jumps in a source's sequence number (link-loss events),
-    ``lost`` the frames those jumps skipped.
+    ``lost`` the frames those jumps skipped. ``track_sequence=False`` counts frames
+    but no gaps: on the ground role's local side MAVSDK numbers its frames once
+    across all its connections, so the gaps one router sees are frames that went
+    to the other vehicle, not losses.
     """
 
     name: str
+    track_sequence: bool = True
     frames: int = 0
     bytes: int = 0
     forwarded: int = 0
     blocked: int = 0
+    #: Signed frames from another system id than the vehicle's (ground role): dropped.
+    foreign: int = 0
     send_errors: int = 0
     malformed: Counter[str] = field(default_factory=Counter)
     dropped_bytes: int = 0
@@ -44,7 +50,7 @@ class DirectionCounters:
         if src is None:
             src = self.sources[(sysid, compid)] = SourceCounters()
         src.frames += 1
-        if src.last_seq >= 0:
+        if self.track_sequence and src.last_seq >= 0:
             if seq == src.last_seq:
                 src.duplicates += 1
             else:
@@ -76,12 +82,14 @@ class DirectionCounters:
             "bytes": self.bytes,
             "forwarded": self.forwarded,
             "blocked": self.blocked,
+            "foreign": self.foreign,
             "send_errors": self.send_errors,
             "malformed": self.malformed_total,
             "malformed_by_reason": dict(self.malformed),
             "dropped_bytes": self.dropped_bytes,
             "seq_gaps": self.seq_gaps,
             "lost": self.lost,
+            "sequence_tracked": self.track_sequence,
             "sources": {
                 f"{sysid}/{compid}": {
                     "frames": s.frames,

@@ -86,7 +86,7 @@ class MqttStatus:
             timeout = max(0.0, next_t - loop.time())
             try:
                 event = await asyncio.wait_for(self._events.get(), timeout)
-            except TimeoutError:
+            except asyncio.TimeoutError:  # not the builtin TimeoutError on Python 3.10
                 await client.publish(
                     status_topic(name), self.router.status_json(), qos=0, retain=True
                 )

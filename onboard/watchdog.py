@@ -24,6 +24,18 @@ States
     setpoints in a row, each within the timeout of the previous one) and asks
     for OFFBOARD again; the router then primes the flight controller with the
     newest setpoint and forwards the request (take-over).
+
+Authentication
+--------------
+The router tells the watchdog whether each input was *authenticated* (its
+MAVLink 2 signature checked out). A take-over needs an authenticated stream
+and an authenticated request, both from the system id that asks: a router
+running ``--insecure`` can therefore never be taken over after a trip. An
+authenticated, *changed* setpoint also counts as its station's heartbeat while
+watching: the 100 Hz signed stream is a stronger sign of life than MAVSDK's 1 Hz
+heartbeat (which MAVSDK's own thread sends even when the application is dead),
+and at 20 % loss two heartbeats in a row are lost 4 % of the time. A take-over
+still needs a real HEARTBEAT from the requester.
 """
 
 from __future__ import annotations
@@ -87,6 +99,8 @@ class _SourceStream:
     key: Hashable = None
     changed_t: float = -math.inf
     fresh_run: int = 0
+    #: Every setpoint of the current fresh run was authenticated (signed and verified).
+    authenticated: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +195,8 @@ class SetpointWatchdog:
         self._last_changed_t = self._start_t
         self._controller_sysid: int | None = None
         self._gcs_heartbeat_t: dict[int, float] = {}
+        # Last authenticated changed setpoint per station: alive while watching.
+        self._signed_change_t: dict[int, float] = {}
         self._attempt = 0
         self._next_retry_t = math.inf
 
@@ -230,7 +246,14 @@ class SetpointWatchdog:
         self._gcs_heartbeat_t[sysid] = now
 
     def on_setpoint(
-        self, now: float, sysid: int, key: Hashable, compid: int = 0, msgid: int = 0
+        self,
+        now: float,
+        sysid: int,
+        key: Hashable,
+        compid: int = 0,
+        msgid: int = 0,
+        *,
+        authenticated: bool = False,
     ) -> bool:
         """A setpoint from ground station ``sysid`` (component ``compid``) to this vehicle.
 
@@ -238,6 +261,13 @@ class SetpointWatchdog:
         interleaved with a live one is still seen as frozen, and two frozen
         ones alternating are not seen as changing. The stream as a whole is
         live only if some single stream changed within the timeout.
+
+        Parameters
+        ----------
+        authenticated
+            Whether its signature checked out: only an authenticated stream can
+            take over after a trip, and only an authenticated change counts as
+            the station's heartbeat.
 
         Returns
         -------
@@ -250,12 +280,20 @@ class SetpointWatchdog:
         stream = self._streams.get(sid)
         if stream is None:
             stream = self._streams[sid] = _SourceStream(sysid)
+        if not authenticated:
+            stream.authenticated = False  # one unsigned setpoint taints the run
         if key != stream.key:
-            stream.fresh_run = stream.fresh_run + 1 if now - stream.changed_t <= timeout else 1
+            if now - stream.changed_t <= timeout and stream.fresh_run:
+                stream.fresh_run += 1
+            else:
+                stream.fresh_run = 1
+                stream.authenticated = authenticated
             stream.key = key
             stream.changed_t = now
             self._last_changed_t = now
             self._controller_sysid = sysid
+            if authenticated:
+                self._signed_change_t[sysid] = now
         if not self.config.enabled or self.state is WatchdogState.IDLE:
             return True
         if self.state is WatchdogState.WATCHING:
@@ -263,12 +301,24 @@ class SetpointWatchdog:
             return now - stream.changed_t <= timeout
         return False
 
-    def on_offboard_request(self, now: float, sysid: int) -> ModeRequestDecision:
-        """A ground station asks the flight controller for OFFBOARD."""
+    def on_offboard_request(
+        self, now: float, sysid: int, *, authenticated: bool = False
+    ) -> ModeRequestDecision:
+        """A ground station asks the flight controller for OFFBOARD.
+
+        After a trip only an authenticated request, backed by the requester's own
+        fresh authenticated stream and live heartbeat, takes over.
+        """
         if not self.config.enabled or self.state in (WatchdogState.IDLE, WatchdogState.WATCHING):
             return ModeRequestDecision.FORWARD
         if self.state is WatchdogState.TRIPPED:
             self._report(SEVERITY_WARNING, "offboard refused: failsafe not yet confirmed")
+            return ModeRequestDecision.REFUSE
+        if not authenticated:
+            self._report(
+                SEVERITY_WARNING,
+                f"offboard refused: a take-over needs signed MAVLink (request from sysid {sysid})",
+            )
             return ModeRequestDecision.REFUSE
         problem = self._stream_problem(now, sysid)
         if problem:
@@ -332,6 +382,7 @@ class SetpointWatchdog:
         stream = self._newest_stream(sysid)
         return (
             stream is not None
+            and stream.authenticated
             and stream.fresh_run >= self.config.fresh_setpoints
             and now - stream.changed_t <= self.config.setpoint_timeout_s
         )
@@ -351,6 +402,8 @@ class SetpointWatchdog:
                 return f"setpoint stream silent for more than {timeout:.3g} s"
             if now - stream.changed_t > timeout:
                 return f"setpoint stream frozen (unchanged) for more than {timeout:.3g} s"
+            if not stream.authenticated:
+                return "setpoint stream not signed: a take-over needs a signed stream"
             if not self._fresh(now, requester):
                 n = self.config.fresh_setpoints
                 return f"no fresh setpoint stream ({n} changed in a row)"
@@ -374,10 +427,15 @@ class SetpointWatchdog:
         return ""
 
     def _controller_heartbeat_t(self) -> float:
+        # While watching, a signed change is as good as a heartbeat (module docstring);
+        # a take-over still wants a real heartbeat from the requester.
         sysid = self._controller_sysid
         if sysid is None:
             return max(self._gcs_heartbeat_t.values(), default=self._start_t)
-        return self._gcs_heartbeat_t.get(sysid, self._start_t)
+        return max(
+            self._gcs_heartbeat_t.get(sysid, self._start_t),
+            self._signed_change_t.get(sysid, -math.inf),
+        )
 
     def _trip(self, now: float, reason: str, reference_t: float) -> None:
         self.state = WatchdogState.TRIPPED

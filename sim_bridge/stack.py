@@ -139,6 +139,9 @@ class EmulatedStack:
                     f"router{i + 1}",
                     "--sysid",
                     str(i + 1),
+                    # Unsigned until the ground station runs its own signing routers
+                    # (issue 12): the router refuses to start without a choice.
+                    "--insecure",
                 ]
                 if self.mirror_base_port is not None:
                     argv += ["--gcs", f"udpout:127.0.0.1:{self.mirror_base_port + i}"]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from onboard.cli import add_router_arguments, config_from_args
-from onboard.config import RouterConfig, load_config
+from onboard.config import Role, RouterConfig, load_config
 from onboard.endpoints import EndpointSpec, parse_endpoint
 from onboard.errors import ConfigError, EndpointError
 from onboard.watchdog import Failsafe
@@ -68,8 +68,8 @@ def test_router_table_round_trip() -> None:
             "watchdog": {"setpoint_timeout_s": 0.25, "failsafe": "land"},
         }
     )
-    assert cfg.fc == EndpointSpec("serial", device="/dev/ttyTHS1")
-    assert [g.kind for g in cfg.gcs] == ["udpout", "udpout"]
+    assert cfg.local == EndpointSpec("serial", device="/dev/ttyTHS1")
+    assert [g.kind for g in cfg.network] == ["udpout", "udpout"]
     assert cfg.watchdog.setpoint_timeout_s == 0.25
     assert cfg.watchdog.failsafe is Failsafe.LAND
     assert cfg.watchdog.heartbeat_timeout_s == 2.5  # default kept
@@ -156,9 +156,13 @@ def test_errors_in_a_file_name_the_file_and_the_key(tmp_path: Path) -> None:
 
 def test_example_config_loads() -> None:
     cfg = load_config(DEPLOY / "onboard.toml")
-    assert cfg.fc is not None and cfg.fc.kind == "serial"
-    assert len(cfg.gcs) == 2
+    assert cfg.local is not None and cfg.local.kind == "serial"
+    assert len(cfg.network) == 2
     assert cfg.watchdog.enabled
+    # Signing on, from a key file (never key material in the file).
+    assert cfg.signing.key == Path("/etc/twinlift/q1.key")
+    assert not cfg.signing.insecure
+    cfg.check()
 
 
 def test_bad_toml_file_is_named(tmp_path: Path) -> None:
@@ -190,9 +194,9 @@ def test_options_override_the_file(tmp_path: Path) -> None:
     )
     parser = argparse.ArgumentParser()
     add_router_arguments(parser)
-    args = parser.parse_args(["--config", str(path), "--watchdog-timeout", "0.2"])
+    args = parser.parse_args(["--config", str(path), "--watchdog-timeout", "0.2", "--insecure"])
     cfg = config_from_args(args)
-    assert str(cfg.fc) == "udpin:127.0.0.1:5000"
+    assert str(cfg.local) == "udpin:127.0.0.1:5000"
     assert cfg.watchdog.setpoint_timeout_s == 0.2
     assert cfg.watchdog.failsafe is Failsafe.LAND
 
@@ -233,7 +237,7 @@ def test_options_at_the_lower_bounds_are_accepted() -> None:
     parser = argparse.ArgumentParser()
     add_router_arguments(parser)
     args = parser.parse_args(
-        ["--fc", "udpin:127.0.0.1:0", "--gcs", "udpout:127.0.0.1:6000"]
+        ["--fc", "udpin:127.0.0.1:0", "--gcs", "udpout:127.0.0.1:6000", "--insecure"]
         + ["--watchdog-timeout", "0.05", "--heartbeat-timeout", "1.5", "--status-interval", "0.1"]
     )
     cfg = config_from_args(args)
@@ -268,3 +272,128 @@ def test_cli_reports_a_bad_endpoint_and_exits_2() -> None:
     )
     assert proc.returncode == 2
     assert "--gcs" in proc.stderr
+
+
+# -- roles, sides and signing (issue 12) ---------------------------------------------------
+
+
+def test_ground_example_config_loads() -> None:
+    cfg = load_config(DEPLOY / "ground-q1.toml")
+    assert cfg.role is Role.GROUND
+    assert cfg.local == EndpointSpec("udpout", "127.0.0.1", 14640)
+    assert cfg.network == (EndpointSpec("udpin", "0.0.0.0", 14540),)
+    assert cfg.signing.key == Path("~/.config/twinlift/q1.key").expanduser()
+    assert (cfg.own_compid, cfg.link_id) == (240, 2)
+    cfg.check()
+
+
+def test_udp_means_what_the_role_needs() -> None:
+    vehicle = RouterConfig.from_dict({"local": "udp:127.0.0.1:1", "network": "udp:127.0.0.1:2"})
+    assert (vehicle.local.kind, vehicle.network[0].kind) == ("udpin", "udpout")  # type: ignore[union-attr]
+    ground = RouterConfig.from_dict(
+        {"role": "ground", "local": "udp:127.0.0.1:1", "network": "udp:127.0.0.1:2"}
+    )
+    assert (ground.local.kind, ground.network[0].kind) == ("udpout", "udpin")  # type: ignore[union-attr]
+    assert (vehicle.own_compid, vehicle.link_id) == (191, 1)
+
+
+@pytest.mark.parametrize(
+    ("table", "key", "problem"),
+    [
+        ({"role": "laptop"}, "router.role", "must be one of vehicle, ground"),
+        ({"role": "ground", "fc": "udpin:127.0.0.1:1"}, "router.fc", "use local"),
+        ({"fc": "udpin:127.0.0.1:1", "local": "udpin:127.0.0.1:2"}, "router.local", "not both"),
+        ({"signing": {"link_id": 256}}, "router.signing.link_id", "outside the allowed range"),
+        ({"signing": {"insecure": "yes"}}, "router.signing.insecure", "must be true or false"),
+        ({"signing": {"key": ""}}, "router.signing.key", "path of a key file"),
+        ({"signing": {"keyfile": "/k"}}, "router.signing.keyfile", "did you mean 'key'?"),
+    ],
+)
+def test_bad_role_side_or_signing_names_the_key(table: dict, key: str, problem: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        RouterConfig.from_dict(table)
+    assert err.value.key == key
+    assert problem in err.value.message
+
+
+def test_sign_local_only_on_the_vehicle_and_with_a_key() -> None:
+    ends = {"local": "udpout:127.0.0.1:1", "network": "udpin:127.0.0.1:0"}
+    cfg = RouterConfig.from_dict(
+        {"role": "ground", **ends, "signing": {"key": "/k", "sign_local": True}}
+    )
+    with pytest.raises(ConfigError) as err:
+        cfg.check()
+    assert err.value.key == "--sign-local"
+
+
+def test_options_pick_the_role_sides_and_signing(tmp_path: Path) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_router_arguments(parser)
+    args = parser.parse_args(
+        ["--role", "ground", "--local", "udp:127.0.0.1:5", "--network", "udp:0.0.0.0:6"]
+        + ["--key", str(tmp_path / "k"), "--link-id", "9"]
+    )
+    cfg = config_from_args(args)
+    assert cfg.role is Role.GROUND
+    assert str(cfg.local) == "udpout:127.0.0.1:5" and str(cfg.network[0]) == "udpin:0.0.0.0:6"
+    assert cfg.signing.key == tmp_path / "k" and cfg.link_id == 9
+    # --insecure on the command line wins over a key in the file.
+    path = tmp_path / "r.toml"
+    path.write_text(
+        '[router]\nfc = "udpin:127.0.0.1:1"\ngcs = "udpout:127.0.0.1:2"\n'
+        '[router.signing]\nkey = "q.key"\n'
+    )
+    cfg = config_from_args(parser.parse_args(["--config", str(path), "--insecure"]))
+    assert cfg.signing.insecure and cfg.signing.key is None
+    for bad, option in (
+        (["--fc", "udpin:127.0.0.1:1", "--local", "udpin:127.0.0.1:2"], "--local"),
+        (["--role", "ground", "--gcs", "udpin:127.0.0.1:1"], "--gcs"),
+        (
+            ["--fc", "udpin:127.0.0.1:1", "--gcs", "udpout:127.0.0.1:2", "--link-id", "300"],
+            "--link-id",
+        ),
+        (["--fc", "udpin:127.0.0.1:1", "--gcs", "udpout:127.0.0.1:2", "--key", "ab" * 32], "--key"),
+    ):
+        with pytest.raises(ConfigError) as err:
+            config_from_args(parser.parse_args(bad))
+        assert err.value.key == option, bad
+
+
+def test_launch_helpers_build_the_command_and_read_the_ready_line(tmp_path: Path) -> None:
+    import argparse
+
+    from onboard.launch import parse_ready_line, router_argv
+
+    argv = router_argv(
+        role="ground",
+        local="udpout:127.0.0.1:14640",
+        network=["udpin:127.0.0.1:0"],
+        key=tmp_path / "q1.key",
+        name="gs-q1",
+        sysid=1,
+        status_file=tmp_path / "s.json",
+        status_interval_s=0.5,
+    )
+    parser = argparse.ArgumentParser()
+    add_router_arguments(parser)
+    cfg = config_from_args(parser.parse_args(argv))
+    assert cfg.role is Role.GROUND and cfg.sysid == 1 and cfg.name == "gs-q1"
+    assert cfg.signing.key == tmp_path / "q1.key" and cfg.status_interval_s == 0.5
+    insecure = router_argv(
+        role="vehicle", local="udpin:127.0.0.1:0", network=["udpout:1.2.3.4:5"], key=None
+    )
+    assert config_from_args(parser.parse_args(insecure)).signing.insecure
+    vehicle = parse_ready_line(
+        "onboard: ready fc=udpin:127.0.0.1:41234 gcs=udpout:127.0.0.1:1,udpout:127.0.0.1:2 "
+        "role=vehicle signing=on"
+    )
+    assert vehicle is not None and vehicle.role == "vehicle" and vehicle.signing
+    assert vehicle.local_port == 41234 and vehicle.network_ports == [1, 2]
+    ground = parse_ready_line(
+        "onboard: ready local=udpout:127.0.0.1:14640 network=udpin:0.0.0.0:14540 "
+        "role=ground signing=off"
+    )
+    assert ground is not None and not ground.signing and ground.network_ports == [14540]
+    assert parse_ready_line("onboard: something else") is None

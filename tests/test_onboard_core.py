@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import configparser
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,7 @@ from onboard.endpoints import (
 )
 from onboard.framing import MavFramer
 from onboard.router import Router
+from onboard.signing import unix_to_ticks
 from onboard.watchdog import WatchdogConfig, WatchdogState
 from twinlift.px4 import FlightMode
 
@@ -71,13 +73,17 @@ class RecordingLink(Link):
 
 
 class Core:
-    """A Router on recording links and a synthetic clock: frames go in by hand."""
+    """A Router on recording links and a synthetic clock: frames go in by hand.
+
+    The ground station signs with the router's key (the shipped configuration).
+    """
 
     def __init__(self) -> None:
         self.clock = Clock()
+        self.key = os.urandom(32)
         cfg = RouterConfig(
-            fc=parse_endpoint("udpin:127.0.0.1:0", side="fc"),
-            gcs=(parse_endpoint("udpout:127.0.0.1:9", side="gcs"),),
+            local=parse_endpoint("udpin:127.0.0.1:0", side="fc"),
+            network=(parse_endpoint("udpout:127.0.0.1:9", side="gcs"),),
             watchdog=WatchdogConfig(setpoint_timeout_s=TIMEOUT),
         )
         links: list[RecordingLink] = []
@@ -86,11 +92,15 @@ class Core:
             links.append(RecordingLink(spec, on_data, on_state))
             return links[-1]
 
-        self.router = Router(cfg, clock=self.clock, link_factory=make)
+        self.router = Router(cfg, clock=self.clock, link_factory=make, key=self.key)
         self.fc_link, self.gcs_link = links
         self.to_fc = self.fc_link.sent
         self.fc = {c: mavlink.MAVLink(None, srcSystem=VEHICLE, srcComponent=c) for c in (1, 154)}
         self.gcs = {c: mavlink.MAVLink(None, srcSystem=GCS, srcComponent=c) for c in (190, 191)}
+        for mav in self.gcs.values():
+            mav.signing.secret_key = self.key
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = unix_to_ticks(time.time())
 
     @staticmethod
     def _pack(mav: mavlink.MAVLink, msg) -> bytes:
@@ -245,7 +255,7 @@ def test_named_values_and_status_come_from_the_parts() -> None:
     values = dict(core.router.named_values())
     assert values["obr_wdg"] == 2  # tripped
     assert values["obr_trips"] == 1
-    assert values["obr_down"] == core.router.down.frames > 200
+    assert values["obr_down"] == core.router.from_network.frames > 200
     status = core.router.status()
     assert status["vehicle_sysid"] == VEHICLE
     assert status["watchdog"]["state"] == "tripped"

@@ -11,7 +11,14 @@ from pathlib import Path
 import pytest
 import support.emulator as sim_testing  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink
-from support.mavfakes import LOOPBACK, FakeGroundStation, Received, RouterProcess, wait_until
+from support.mavfakes import (
+    LOOPBACK,
+    FakeGroundStation,
+    Received,
+    RouterProcess,
+    key_file,
+    wait_until,
+)
 
 from twinlift.px4 import FlightMode, describe_custom_mode, is_offboard
 
@@ -49,15 +56,23 @@ def _trip_status(path: Path) -> dict:
 
 
 @pytest.fixture
-def stack(status_path: Path) -> Iterator[tuple[FakeGroundStation, RouterProcess, object]]:
-    """Ground station <-> router <-> emulated vehicle 1, in OFFBOARD with a live stream."""
+def signing(tmp_path: Path) -> tuple[Path, bytes]:
+    return key_file(tmp_path / "q1.key")
+
+
+@pytest.fixture
+def stack(
+    status_path: Path, signing: tuple[Path, bytes]
+) -> Iterator[tuple[FakeGroundStation, RouterProcess, object]]:
+    """Signing ground station <-> signing router <-> emulated vehicle 1, in OFFBOARD, live."""
     with (
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as vehicle2_sink,
-        FakeGroundStation() as gcs,
+        FakeGroundStation(key=signing[1]) as gcs,
         RouterProcess(
             [
                 "--fc", f"udpin:{LOOPBACK}:0",
                 "--gcs", f"udpout:{LOOPBACK}:{gcs.port}",
+                "--key", str(signing[0]),
                 "--watchdog-timeout", str(TIMEOUT),
                 "--status-file", str(status_path), "--status-interval", "0.1",
             ]
@@ -105,14 +120,16 @@ def test_emulated_vehicle_ends_in_hold(stack, failure: str, status_path: Path) -
     assert later and all(_is_hold(r.msg.custom_mode) for r in later)
 
 
-def test_restarted_ground_station_takes_over_the_emulated_vehicle(stack) -> None:
+def test_restarted_ground_station_takes_over_the_emulated_vehicle(
+    stack, signing: tuple[Path, bytes]
+) -> None:
     gcs, router, _ = stack
     t = time.monotonic()
     gcs.plan.mode = "frozen"
     _mode_at(gcs, t, lambda mode: not is_offboard(mode))
     port, sysid = gcs.port, gcs.target_sysid
     gcs.close()
-    with FakeGroundStation(port=port, target_sysid=sysid) as gcs2:
+    with FakeGroundStation(port=port, target_sysid=sysid, key=signing[1]) as gcs2:
         gcs2.wait_for("HEARTBEAT", _autopilot_heartbeat, timeout=5)
         gcs2.plan.mode = "live"
         time.sleep(0.1)

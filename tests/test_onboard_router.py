@@ -16,6 +16,7 @@ from support.mavfakes import (
     FakeGroundStation,
     MavSocket,
     RouterProcess,
+    key_file,
     wait_until,
 )
 
@@ -33,10 +34,14 @@ HOLD = FlightMode.HOLD.custom_mode
 pytestmark = pytest.mark.timeout(60)
 
 
-def _router(gcs_ports: list[int], status: Path, *extra: str) -> RouterProcess:
+def _router(
+    gcs_ports: list[int], status: Path, *extra: str, key: Path | None = None
+) -> RouterProcess:
+    """A router process; signing with ``key``, else ``--insecure`` (forwarding byte for byte)."""
     args = ["--fc", f"udpin:{LOOPBACK}:0", "--status-file", str(status), "--status-interval", "0.1"]
     for port in gcs_ports:
         args += ["--gcs", f"udpout:{LOOPBACK}:{port}"]
+    args += ["--key", str(key)] if key is not None else ["--insecure"]
     return RouterProcess([*args, *extra])
 
 
@@ -91,6 +96,12 @@ def status_path(tmp_path: Path) -> Path:
     return tmp_path / "status.json"
 
 
+@pytest.fixture
+def signing(tmp_path: Path) -> tuple[Path, bytes]:
+    """A key file (as ``onboard keygen`` writes it) and its key."""
+    return key_file(tmp_path / "q1.key")
+
+
 def test_traffic_passes_both_ways_byte_for_byte(status_path: Path) -> None:
     rng = random.Random(11)
     with (
@@ -122,14 +133,14 @@ def test_traffic_passes_both_ways_byte_for_byte(status_path: Path) -> None:
 
         s = _wait_status(
             status_path,
-            lambda s: s["gcs_to_fc"]["frames"] == len(down),
+            lambda s: s["from_network"]["frames"] == len(down),
             "counters",
         )
-        assert s["fc_to_gcs"]["frames"] == len(up) + 3
-        assert s["fc_to_gcs"]["bytes"] == sum(len(d) for d in datagrams)
-        assert s["fc_to_gcs"]["malformed"] == 0
-        assert s["gcs_to_fc"]["malformed"] == 0
-        assert s["fc_to_gcs"]["sources"]["1/1"]["frames"] == len(up) + 3
+        assert s["from_local"]["frames"] == len(up) + 3
+        assert s["from_local"]["bytes"] == sum(len(d) for d in datagrams)
+        assert s["from_local"]["malformed"] == 0
+        assert s["from_network"]["malformed"] == 0
+        assert s["from_local"]["sources"]["1/1"]["frames"] == len(up) + 3
 
 
 def test_malformed_frames_are_dropped_and_counted(status_path: Path) -> None:
@@ -148,14 +159,16 @@ def test_malformed_frames_are_dropped_and_counted(status_path: Path) -> None:
         fc.send_raw(good[1] + bytes(bad_crc) + good[2])
         fc.send_raw(good[3][:-4])  # truncated
         wait_until(lambda: len([d for d in gcs.datagrams if _not_router(d)]) >= 2, 5, "good frames")
-        s = _wait_status(status_path, lambda s: s["fc_to_gcs"]["malformed"] >= 4, "malformed count")
+        s = _wait_status(
+            status_path, lambda s: s["from_local"]["malformed"] >= 4, "malformed count"
+        )
         assert [d for d in gcs.datagrams if _not_router(d)] == [good[0], good[1] + good[2]]
-        assert s["fc_to_gcs"]["malformed_by_reason"] == {
+        assert s["from_local"]["malformed_by_reason"] == {
             "bad_crc": 2,
             "garbage": 1,
             "truncated": 1,
         }
-        assert s["fc_to_gcs"]["frames"] == 3
+        assert s["from_local"]["frames"] == 3
 
         # And the other way.
         g = _sample_frames(gcs.mav, rng, 2)
@@ -163,7 +176,7 @@ def test_malformed_frames_are_dropped_and_counted(status_path: Path) -> None:
         wait_until(lambda: fc.datagrams, 5, "GCS frames at the FC")
         assert fc.datagrams == [g[0] + g[1]]
         s = _wait_status(
-            status_path, lambda s: s["gcs_to_fc"]["malformed"] == 1, "malformed count down"
+            status_path, lambda s: s["from_network"]["malformed"] == 1, "malformed count down"
         )
         # The router keeps running.
         assert router.running
@@ -195,7 +208,7 @@ def test_odd_but_valid_commands_pass_and_the_router_survives(status_path: Path) 
             gcs.send_raw(frame)
         wait_until(lambda: len(fc.datagrams) >= len(odd), 5, "odd frames at the FC")
         assert fc.datagrams == odd
-        s = _wait_status(status_path, lambda s: s["gcs_to_fc"]["frames"] == 3, "counted")
+        s = _wait_status(status_path, lambda s: s["from_network"]["frames"] == 3, "counted")
         assert s["internal_errors"] == 0
 
 
@@ -211,9 +224,9 @@ def test_sequence_gaps_are_counted_per_source(status_path: Path) -> None:
         fc.mav.seq += 7  # seven frames "lost on the link"
         for _ in range(5):
             fc.send_raw(_sample_frames(fc.mav, rng, 1)[0])
-        s = _wait_status(status_path, lambda s: s["fc_to_gcs"]["frames"] == 10, "10 frames")
-        assert s["fc_to_gcs"]["seq_gaps"] == 1
-        assert s["fc_to_gcs"]["lost"] == 7
+        s = _wait_status(status_path, lambda s: s["from_local"]["frames"] == 10, "10 frames")
+        assert s["from_local"]["seq_gaps"] == 1
+        assert s["from_local"]["lost"] == 7
 
 
 def test_two_ground_stations(status_path: Path) -> None:
@@ -241,12 +254,13 @@ def test_two_ground_stations(status_path: Path) -> None:
 
 @pytest.fixture
 def offboard_flight(
-    status_path: Path,
+    status_path: Path, signing: tuple[Path, bytes]
 ) -> Iterator[tuple[FakeGroundStation, RouterProcess, FakeAutopilot]]:
-    """A live ground station flying a fake PX4 in OFFBOARD through the router."""
+    """A live, signing ground station flying a fake PX4 in OFFBOARD through a signing router."""
+    path, key = signing
     with (
-        FakeGroundStation() as gcs,
-        _router([gcs.port], status_path, "--watchdog-timeout", str(TIMEOUT)) as router,
+        FakeGroundStation(key=key) as gcs,
+        _router([gcs.port], status_path, "--watchdog-timeout", str(TIMEOUT), key=path) as router,
         FakeAutopilot(router.fc_port) as fc,
     ):
         gcs.wait_for("HEARTBEAT", timeout=5)  # the router forwards the FC; the GCS learns it
@@ -295,10 +309,11 @@ def test_watchdog_fires_within_timeout_and_vehicle_holds(
     late = fc.messages("SET_ATTITUDE_TARGET", since=command.t + 0.01)
     assert late == []
     if failure == "frozen":
-        assert _status(status_path)["gcs_to_fc"]["blocked"] > 10
+        assert _status(status_path)["from_network"]["blocked"] > 10
 
 
-def test_heartbeat_loss_trips(status_path: Path) -> None:
+def test_heartbeat_loss_trips_an_unsigned_stream(status_path: Path) -> None:
+    # Signed, the live stream itself is the sign of life (test_onboard_signing_router.py).
     hb_timeout = 1.5  # the lowest the config allows
     with (
         FakeGroundStation() as gcs,
@@ -326,7 +341,9 @@ def test_heartbeat_loss_trips(status_path: Path) -> None:
 
 
 def test_restarted_ground_station_takes_over(
-    offboard_flight: tuple[FakeGroundStation, RouterProcess, FakeAutopilot], status_path: Path
+    offboard_flight: tuple[FakeGroundStation, RouterProcess, FakeAutopilot],
+    status_path: Path,
+    signing: tuple[Path, bytes],
 ) -> None:
     gcs, router, fc = offboard_flight
     gcs.plan.mode = "frozen"
@@ -346,7 +363,7 @@ def test_restarted_ground_station_takes_over(
     # The ground station restarts on the same port with a fresh stream.
     port = gcs.port
     gcs.close()
-    with FakeGroundStation(port=port) as gcs2:
+    with FakeGroundStation(port=port, key=signing[1]) as gcs2:
         gcs2.wait_for("HEARTBEAT", timeout=5)
         gcs2.plan.mode = "live"
         time.sleep(0.2)
@@ -366,12 +383,15 @@ def test_restarted_ground_station_takes_over(
 
 
 def test_router_restarted_in_flight_keeps_a_healthy_stream_flying(
-    offboard_flight: tuple[FakeGroundStation, RouterProcess, FakeAutopilot], tmp_path: Path
+    offboard_flight: tuple[FakeGroundStation, RouterProcess, FakeAutopilot],
+    tmp_path: Path,
+    signing: tuple[Path, bytes],
 ) -> None:
     gcs, router, fc = offboard_flight
     assert router.stop() == 0  # systemd restarts a crashed router (Restart=always)
     status = tmp_path / "second.json"
-    with _router([gcs.port], status, "--watchdog-timeout", str(TIMEOUT)) as second:
+    args = ("--watchdog-timeout", str(TIMEOUT))
+    with _router([gcs.port], status, *args, key=signing[0]) as second:
         fc.peer = (LOOPBACK, second.fc_port)  # (on a serial link the port stays the same)
         t = time.monotonic()
         fc.wait_for("SET_ATTITUDE_TARGET", timeout=5, since=t)

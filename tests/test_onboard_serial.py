@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
-from support.mavfakes import MavSocket, RouterProcess, pty_pair, wait_until
+from support.mavfakes import MavSocket, RouterProcess, key_file, pty_pair, wait_until
 
 from onboard.framing import MavFramer
 
@@ -47,6 +47,7 @@ def test_serial_link_passes_traffic_and_survives_replugging(tmp_path: Path) -> N
     with pty_pair() as (master, slave), MavSocket(245, 190) as gcs:
         link.symlink_to(slave)
         args = ["--fc", f"serial:{link}:921600", "--gcs", f"udpout:127.0.0.1:{gcs.port}"]
+        args.append("--insecure")  # byte for byte both ways (signing: test_onboard_signing_*)
         with RouterProcess(args) as router:
             assert router.fc_address == f"serial:{link}:921600"
             # FC -> GCS: a stream written in odd-sized pieces, with line noise in between.
@@ -88,12 +89,20 @@ def test_serial_link_passes_traffic_and_survives_replugging(tmp_path: Path) -> N
 
 def test_missing_serial_port_at_start_is_waited_for(tmp_path: Path) -> None:
     link = tmp_path / "ttyLATE"
+    path, key = key_file(tmp_path / "q1.key")
     with MavSocket(245, 190) as gcs:
         args = ["--fc", f"serial:{link}", "--gcs", f"udpout:127.0.0.1:{gcs.port}"]
+        args += ["--key", str(path)]
         with RouterProcess(args) as router, pty_pair() as (master, slave):
             link.symlink_to(slave)
             gcs.wait_for("STATUSTEXT", lambda m: "link up" in m.text, timeout=5)
             frame = _frames(mavlink.MAVLink(None, 1, 1), random.Random(1), 1)[0]
             os.write(master, frame)
-            wait_until(lambda: _fc_frames_at(gcs) == frame, 5, "frame from the late port")
+            got = wait_until(lambda: gcs.messages("ATTITUDE"), 5, "frame from the late port")[0]
+            # Signed on the way out: pymavlink with the key accepts it, same message.
+            rx = mavlink.MAVLink(None)
+            rx.signing.secret_key = key
+            msg = rx.decode(bytearray(got.raw))
+            assert msg.get_signed() and rx.signing.goodsig_count == 1
+            assert msg.get_payload() == mavlink.MAVLink(None).decode(bytearray(frame)).get_payload()
             assert router.running

@@ -47,6 +47,7 @@ def test_status_json_over_mqtt() -> None:
                 "--name", "q1",
                 "--status-mqtt", broker.url,
                 "--status-interval", "0.2",
+                "--insecure",
             ]
         ) as router,
         MavSocket(1, 1, (LOOPBACK, router.fc_port)) as fc,
@@ -58,17 +59,22 @@ def test_status_json_over_mqtt() -> None:
             _status_messages(
                 broker.url,
                 status_topic("q1"),
-                lambda s: s["fc_to_gcs"]["frames"] == 25 and s["fc_to_gcs"]["malformed"] == 1,
+                lambda s: s["from_local"]["frames"] == 25 and s["from_local"]["malformed"] == 1,
                 timeout=10,
             )
         )
         assert status["name"] == "q1"
         assert status["vehicle_sysid"] == 0  # no autopilot heartbeat seen
         assert status["watchdog"]["state"] == "idle"
-        assert status["fc_to_gcs"]["sources"]["1/1"]["frames"] == 25
+        assert status["from_local"]["sources"]["1/1"]["frames"] == 25
+        # --insecure is in the status, and the ground station hears it, again and again.
+        assert status["signing"]["insecure"] is True
+        assert status["signing"]["enabled"] is False
         # The same counters go to the ground station as NAMED_VALUE_INT.
         gcs.wait_for("NAMED_VALUE_INT", lambda m: m.name == "obr_up" and m.value == 25, timeout=5)
         gcs.wait_for("NAMED_VALUE_INT", lambda m: m.name == "obr_bad" and m.value == 1, timeout=5)
+        gcs.wait_for("NAMED_VALUE_INT", lambda m: m.name == "obr_sign" and m.value == 0, timeout=5)
+        assert len(gcs.messages("STATUSTEXT")) >= 2  # reminded at every status interval
 
 
 def test_missing_broker_does_not_affect_forwarding() -> None:
@@ -83,6 +89,7 @@ def test_missing_broker_does_not_affect_forwarding() -> None:
                     "--gcs", f"udpout:{LOOPBACK}:{gcs.port}",
                     "--status-mqtt", f"mqtt://{LOOPBACK}:{dead}",
                     "--status-interval", "0.2",
+                    "--insecure",
                 ]
             ) as router,
             MavSocket(1, 1, (LOOPBACK, router.fc_port)) as fc,

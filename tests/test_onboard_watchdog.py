@@ -31,10 +31,15 @@ def key(thrust: float, t_ms: int = 0):
 
 
 class Sim:
-    """A watchdog plus a clock, a live GCS and a flight controller that obeys."""
+    """A watchdog plus a clock, a live GCS and a flight controller that obeys.
 
-    def __init__(self, start: float | None = None, **cfg) -> None:
+    ``signed``: the ground station's frames are authenticated (the router verified
+    their signatures), as with the shipped configuration.
+    """
+
+    def __init__(self, start: float | None = None, signed: bool = True, **cfg) -> None:
         self.wd = SetpointWatchdog(WatchdogConfig(**cfg), now=start)
+        self.signed = signed
         self.t = 0.0
         self.n = 0
         self.commands: list[tuple[float, CommandFailsafe]] = []
@@ -57,7 +62,12 @@ class Sim:
         if setpoint is not None:
             if setpoint == "live":
                 self.n += 1
-            ok = self.wd.on_setpoint(self.t, GCS, key(0.5 + 1e-3 * self.n, int(self.t * 1000)))
+            ok = self.wd.on_setpoint(
+                self.t,
+                GCS,
+                key(0.5 + 1e-3 * self.n, int(self.t * 1000)),
+                authenticated=self.signed,
+            )
             if ok:
                 self.forwarded += 1
             else:
@@ -116,8 +126,8 @@ def test_live_stream_never_trips() -> None:
     assert sim.wd.trips == 0
 
 
-def test_heartbeat_loss_trips_even_with_live_setpoints() -> None:
-    sim = Sim(heartbeat_timeout_s=1.5)
+def test_heartbeat_loss_trips_an_unsigned_stream_even_with_live_setpoints() -> None:
+    sim = Sim(signed=False, heartbeat_timeout_s=1.5)
     sim.offboard_flight()
     sim.run(3.0, heartbeat=False)
     t_cmd, _ = sim.commands[0]
@@ -162,14 +172,17 @@ def test_take_over_needs_a_fresh_stream_and_an_offboard_request() -> None:
     sim = _tripped_and_held()
     # The frozen stream goes on: a request for offboard is refused.
     sim.run(0.2, setpoint="frozen")
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.REFUSE
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is ModeRequestDecision.REFUSE
     # A fresh stream alone unlocks nothing.
     forwarded = sim.forwarded
     sim.run(0.5)
     assert sim.wd.state is WatchdogState.LOCKED
     assert sim.forwarded == forwarded
     # Fresh stream + request: forwarded with the newest setpoint first.
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.FORWARD_PRIMED
+    assert (
+        sim.wd.on_offboard_request(sim.t, GCS, authenticated=True)
+        is ModeRequestDecision.FORWARD_PRIMED
+    )
     assert sim.wd.state is WatchdogState.IDLE
     forwarded = sim.forwarded
     sim.run(0.1)
@@ -183,7 +196,7 @@ def test_take_over_needs_a_fresh_stream_and_an_offboard_request() -> None:
 def test_take_over_refused_without_ground_station_heartbeat() -> None:
     sim = _tripped_and_held()
     sim.run(3.0, heartbeat=False)
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.REFUSE
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is ModeRequestDecision.REFUSE
     sim.collect()
     assert "heartbeat" in sim.reports[-1].text
 
@@ -191,9 +204,12 @@ def test_take_over_refused_without_ground_station_heartbeat() -> None:
 def test_too_few_fresh_setpoints_do_not_unlock() -> None:
     sim = _tripped_and_held()
     sim.run(0.02)  # two changed setpoints, three needed
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.REFUSE
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is ModeRequestDecision.REFUSE
     sim.run(0.01)
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.FORWARD_PRIMED
+    assert (
+        sim.wd.on_offboard_request(sim.t, GCS, authenticated=True)
+        is ModeRequestDecision.FORWARD_PRIMED
+    )
 
 
 def test_offboard_reentered_while_locked_without_stream_trips_again() -> None:
@@ -212,9 +228,9 @@ def test_two_frozen_streams_alternating_count_as_frozen() -> None:
     for i in range(300):
         sim.t = round(sim.t + DT, 9)
         if i % 2:
-            sim.wd.on_setpoint(sim.t, GCS, key(0.1), compid=190, msgid=82)
+            sim.wd.on_setpoint(sim.t, GCS, key(0.1), compid=190, msgid=82, authenticated=True)
         else:
-            sim.wd.on_setpoint(sim.t, GCS, key(0.2), compid=191, msgid=84)
+            sim.wd.on_setpoint(sim.t, GCS, key(0.2), compid=191, msgid=84, authenticated=True)
         sim.wd.poll(sim.t)
         sim.collect()
         if sim.commands:
@@ -313,7 +329,9 @@ def _two_stations(sim: Sim, a: str | None, b: str | None, duration: float) -> tu
             if plan is None:
                 continue
             thrust = base + (1e-3 * sim.n if plan == "live" else 0.0)
-            ok = sim.wd.on_setpoint(sim.t, sysid, key(thrust, int(sim.t * 1000)))
+            ok = sim.wd.on_setpoint(
+                sim.t, sysid, key(thrust, int(sim.t * 1000)), authenticated=True
+            )
             if ok and sysid == GCS:
                 fwd_a += 1
             elif ok:
@@ -347,7 +365,78 @@ def test_take_over_needs_the_requesters_own_fresh_stream() -> None:
     _two_stations(sim, "frozen", None, 0.5)
     # Station B has sent nothing: refused even though A is still sending.
     sim.wd.on_gcs_heartbeat(sim.t, 255)
-    assert sim.wd.on_offboard_request(sim.t, 255) is ModeRequestDecision.REFUSE
+    assert sim.wd.on_offboard_request(sim.t, 255, authenticated=True) is ModeRequestDecision.REFUSE
     _two_stations(sim, "frozen", "live", 0.2)
-    assert sim.wd.on_offboard_request(sim.t, GCS) is ModeRequestDecision.REFUSE
-    assert sim.wd.on_offboard_request(sim.t, 255) is ModeRequestDecision.FORWARD_PRIMED
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is ModeRequestDecision.REFUSE
+    assert (
+        sim.wd.on_offboard_request(sim.t, 255, authenticated=True)
+        is ModeRequestDecision.FORWARD_PRIMED
+    )
+
+
+# -- authentication (issue 12) ----------------------------------------------------------
+
+
+def test_signed_live_stream_is_the_stations_heartbeat() -> None:
+    # At 20 % loss two 1 Hz heartbeats in a row go missing 4 % of the time: a signed,
+    # changing stream from the same station keeps it alive on its own.
+    sim = Sim(heartbeat_timeout_s=1.5)
+    sim.offboard_flight()
+    sim.run(10.0, heartbeat=False)
+    assert sim.commands == []
+    assert sim.wd.state is WatchdogState.WATCHING
+
+
+def test_signed_frozen_stream_does_not_count_as_a_heartbeat() -> None:
+    sim = Sim(heartbeat_timeout_s=1.5, setpoint_timeout_s=5.0)
+    sim.offboard_flight()
+    sim.run(3.0, setpoint="frozen", heartbeat=False)
+    assert sim.wd.trips == 1
+    assert "heartbeat" in sim.wd.last_trip_reason
+
+
+def test_unsigned_stream_never_takes_over() -> None:
+    sim = Sim(signed=False)
+    sim.offboard_flight()
+    sim.run(0.5, setpoint="frozen")
+    sim.fc_mode(HOLD)
+    sim.run(1.0)  # a fresh, live stream, heartbeats alive: all unsigned
+    for authenticated in (False, True):
+        decision = sim.wd.on_offboard_request(sim.t, GCS, authenticated=authenticated)
+        assert decision is ModeRequestDecision.REFUSE
+    sim.collect()
+    assert "signed" in sim.reports[-1].text
+    assert sim.wd.state is WatchdogState.LOCKED
+
+
+def test_one_unsigned_setpoint_in_a_fresh_run_spoils_the_take_over() -> None:
+    sim = _tripped_and_held()
+    sim.run(0.1)
+    sim.t = round(sim.t + DT, 9)
+    sim.n += 1
+    sim.wd.on_setpoint(sim.t, GCS, key(0.9, 1), authenticated=False)  # injected, unsigned
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is (
+        ModeRequestDecision.REFUSE
+    )
+    sim.run(0.1)  # the run goes on, still tainted until it restarts
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is (
+        ModeRequestDecision.REFUSE
+    )
+    sim.run(0.5, setpoint=None)  # a pause longer than the timeout: the next run is fresh
+    sim.run(0.1)
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is (
+        ModeRequestDecision.FORWARD_PRIMED
+    )
+
+
+def test_a_stream_from_another_sysid_never_unlocks() -> None:
+    sim = _tripped_and_held()
+    for _ in range(50):  # station 255 streams, signed and fresh; 245 asks
+        sim.t = round(sim.t + DT, 9)
+        sim.n += 1
+        sim.wd.on_gcs_heartbeat(sim.t, GCS)
+        sim.wd.on_setpoint(sim.t, 255, key(0.3 + 1e-3 * sim.n), authenticated=True)
+    assert sim.wd.on_offboard_request(sim.t, GCS, authenticated=True) is (
+        ModeRequestDecision.REFUSE
+    )
+    assert sim.wd.state is WatchdogState.LOCKED

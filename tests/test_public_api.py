@@ -35,5 +35,12 @@ def _examples() -> list[tuple[str, str]]:
 
 @pytest.mark.parametrize("where, code", _examples())
 def test_readme_examples_run(where, code, capsys):
-    """Every ```python block of a README runs as shown (offline, quick)."""
-    exec(compile(code, where, "exec"), {})  # noqa: S102 - the README's own example
+    """Every ```python block of a README runs as shown (offline, quick).
+
+    A block that needs real hardware says so in its first line (``# needs the vehicle``);
+    it is only compiled.
+    """
+    compiled = compile(code, where, "exec")
+    if code.startswith("# needs "):
+        return
+    exec(compiled, {})  # noqa: S102 - the README's own example

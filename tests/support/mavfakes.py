@@ -4,6 +4,11 @@ All of them talk UDP on 127.0.0.1 with ports chosen by the kernel, run their
 I/O on daemon threads, and are context managers that clean up on exit. The
 router process is a :class:`twinlift.procs.ChildProcess`, like every daemon
 TwinLift starts.
+
+A fake given a ``key`` signs what it sends with pymavlink's signing, its
+timestamp kept on the wall clock as a correct signer does (pymavlink alone
+only counts up from its start). :func:`key_file` writes a key file the way
+``onboard keygen`` does.
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
-from onboard.cli import READY
 from onboard.framing import MavFramer
+from onboard.keys import generate_key_file
+from onboard.launch import READY, parse_ready_line
+from onboard.signing import unix_to_ticks
 from twinlift.procs import ChildProcess
 from twinlift.px4 import BASE_MODE_CUSTOM_ARMED, FlightMode, MainMode, encode_custom_mode
 
@@ -38,6 +45,30 @@ class Received:
     t: float
     raw: bytes
     msg: Any
+
+
+def pack(mav: Any, msg: Any, seq_stride: int = 1) -> bytes:
+    """Encode ``msg`` with pymavlink encoder ``mav`` and its next sequence number.
+
+    A signing encoder's timestamp is kept on the wall clock first: pymavlink alone
+    counts it up by one per frame from its start, so it falls behind real time.
+    ``seq_stride`` 2 numbers frames like MAVSDK talking to two vehicles (one
+    counter for all its connections: each vehicle sees every other number).
+    """
+    signing = mav.signing
+    if signing.sign_outgoing:
+        signing.timestamp = max(signing.timestamp, unix_to_ticks(time.time()))
+    frame = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + seq_stride) % 256
+    return frame
+
+
+def key_file(path: Any) -> tuple[Any, bytes]:
+    """Write a new key file at ``path`` (mode 0600, as ``onboard keygen``): (path, key)."""
+    from pathlib import Path
+
+    p = Path(path)
+    return p, generate_key_file(p)
 
 
 def wait_until(predicate: Callable[[], Any], timeout: float, what: str = "condition") -> Any:
@@ -63,10 +94,21 @@ class MavSocket:
         Where :meth:`send` goes; ``None``: to whoever sent last.
     port
         Local port (0: any free one).
+    key
+        Sign what it sends with this 32-byte key (MAVLink 2 signing).
+    link_id
+        The link id of its signatures.
     """
 
     def __init__(
-        self, sysid: int, compid: int, peer: tuple[str, int] | None = None, port: int = 0
+        self,
+        sysid: int,
+        compid: int,
+        peer: tuple[str, int] | None = None,
+        port: int = 0,
+        *,
+        key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((LOOPBACK, port))
@@ -76,6 +118,12 @@ class MavSocket:
         # Without a fixed peer: answer whoever sent last (like MAVSDK's udpin).
         self.follow_sender = peer is None
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = link_id
+        #: 2: number frames like MAVSDK with two vehicles (see :func:`pack`).
+        self.seq_stride = 1
         self.received: list[Received] = []
         self.datagrams: list[bytes] = []
         self._lock = threading.Lock()
@@ -109,9 +157,7 @@ class MavSocket:
     def pack(self, msg: Any) -> bytes:
         """Encode ``msg`` with this socket's identity and next sequence number."""
         with self._lock:
-            frame = bytes(msg.pack(self.mav))
-            self.mav.seq = (self.mav.seq + 1) % 256
-        return frame
+            return pack(self.mav, msg, self.seq_stride)
 
     def send(self, msg: Any) -> bytes:
         """Encode and send ``msg``; return the bytes sent."""
@@ -182,6 +228,11 @@ class FakeAutopilot(MavSocket):
         Initial PX4 ``custom_mode``.
     heartbeat_s
         Heartbeat period (PX4 sends 1 Hz; tests use faster to see modes quickly).
+
+    Attributes
+    ----------
+    armed : bool
+        Cleared by COMPONENT_ARM_DISARM with param1 0 (a force-disarm too), set by 1.
     """
 
     def __init__(
@@ -237,6 +288,14 @@ class FakeAutopilot(MavSocket):
 
     def _handle(self, r: Received) -> None:
         msg = r.msg
+        if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and (
+            msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        ):
+            self.armed = msg.param1 == 1  # param2 21196 forces it in the air
+            return
+        if msg.get_type() == "SET_MODE":
+            self.mode = msg.custom_mode
+            return
         if msg.get_type() == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_DO_SET_MODE:
             self.mode_commands.append(r)
             ok = self.accept_mode_changes
@@ -282,9 +341,16 @@ class FakeGroundStation(MavSocket):
     """
 
     def __init__(
-        self, sysid: int = 245, compid: int = 190, target_sysid: int = 1, port: int = 0
+        self,
+        sysid: int = 245,
+        compid: int = 190,
+        target_sysid: int = 1,
+        port: int = 0,
+        *,
+        key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
-        super().__init__(sysid, compid, None, port)
+        super().__init__(sysid, compid, None, port, key=key, link_id=link_id)
         self.target_sysid = target_sysid
         self.plan = SetpointPlan(mode="silent")
         self.thrust = 0.5
@@ -381,22 +447,47 @@ class RouterProcess(ChildProcess):
         Arguments after ``router``.
     ready_timeout
         How long the child may take to print ``onboard: ready``.
+    prefix
+        Run it under this command (``["ip", "netns", "exec", "tl-v1"]``: in a namespace).
     """
 
-    def __init__(self, args: Sequence[str], ready_timeout: float = 20.0) -> None:
+    def __init__(
+        self, args: Sequence[str], ready_timeout: float = 20.0, prefix: Sequence[str] = ()
+    ) -> None:
         super().__init__(
             "onboard router",
-            [sys.executable, "-m", "onboard.cli", "router", *args],
+            [*prefix, sys.executable, "-m", "onboard.cli", "router", *args],
             keep_lines=20_000,
         )
         self.ready_timeout = ready_timeout
-        self.fc_address = ""
-        self.gcs_addresses: list[str] = []
+        self.local_address = ""
+        self.network_addresses: list[str] = []
+        self.signing = ""
+
+    @property
+    def fc_address(self) -> str:
+        """The router's local endpoint (the FC in the vehicle role)."""
+        return self.local_address
+
+    @property
+    def gcs_addresses(self) -> list[str]:
+        """The router's network endpoints (the ground stations in the vehicle role)."""
+        return self.network_addresses
+
+    @property
+    def local_port(self) -> int:
+        """Port of the router's local endpoint."""
+        return int(self.local_address.rsplit(":", 1)[1])
+
+    @property
+    def network_port(self) -> int:
+        """Port of the router's first network endpoint."""
+        return int(self.network_addresses[0].rsplit(":", 1)[1])
 
     @property
     def fc_port(self) -> int:
         """Port of the router's FC endpoint."""
-        return int(self.fc_address.rsplit(":", 1)[1])
+        return self.local_port
 
     def __enter__(self) -> RouterProcess:
         self.start()
@@ -405,9 +496,11 @@ class RouterProcess(ChildProcess):
         except BaseException:
             self.stop()
             raise
-        fields = dict(part.split("=", 1) for part in ready["fields"].split())
-        self.fc_address = fields["fc"]
-        self.gcs_addresses = fields["gcs"].split(",")
+        line = parse_ready_line(ready.group(0))
+        assert line is not None, ready.group(0)
+        self.local_address = line.local
+        self.network_addresses = list(line.network)
+        self.signing = "on" if line.signing else "off"
         return self
 
     def log(self) -> str:
@@ -433,3 +526,143 @@ def pty_pair() -> Iterator[tuple[int, str]]:
     finally:
         with contextlib.suppress(OSError):
             os.close(master)
+
+
+# -- an attacker on the network side, as a process of its own ----------------------------
+
+ATTACKS = (
+    "force-disarm",
+    "force-disarm-int",
+    "disarm",
+    "arm",
+    "mode-land",
+    "set-mode-land",
+    "setpoints",
+    "takeover",
+    "replay",
+)
+
+
+def _attack_frames(what: str, target: int, i: int) -> list[Any]:
+    """The messages of one round of attack ``what`` (round ``i``)."""
+    arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    land = FlightMode.LAND
+    if what == "force-disarm":  # the in-air force-disarm: param2 21196
+        return [mavlink.MAVLink_command_long_message(target, 1, arm, 0, 0, 21196, 0, 0, 0, 0, 0)]
+    if what == "force-disarm-int":
+        return [
+            mavlink.MAVLink_command_int_message(
+                target, 1, 0, arm, 0, 0, 0.0, 21196.0, 0, 0, 0, 0, 0.0
+            )
+        ]
+    if what == "disarm":
+        return [mavlink.MAVLink_command_long_message(target, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)]
+    if what == "arm":
+        return [mavlink.MAVLink_command_long_message(target, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)]
+    if what == "mode-land":
+        return [
+            mavlink.MAVLink_command_long_message(
+                target, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                float(BASE_MODE_CUSTOM_ARMED), float(land.main), float(land.sub), 0, 0, 0, 0,
+            )
+        ]  # fmt: skip
+    if what == "set-mode-land":
+        return [mavlink.MAVLink_set_mode_message(target, BASE_MODE_CUSTOM_ARMED, land.custom_mode)]
+    setpoint = mavlink.MAVLink_set_attitude_target_message(
+        i,
+        target,
+        1,
+        7,
+        [1.0, 0.0, 0.0, 0.0],
+        0,
+        0,
+        0,
+        1e-4 * (i % 100),  # thrust ~0: a fall
+    )
+    if what == "setpoints":
+        return [setpoint]
+    if what == "takeover":
+        out: list[Any] = [setpoint]
+        if i % 10 == 0:
+            out.append(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+                )
+            )
+        if i % 20 == 10:
+            out.append(
+                mavlink.MAVLink_command_long_message(
+                    target, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                    float(BASE_MODE_CUSTOM_ARMED), float(MainMode.OFFBOARD), 0, 0, 0, 0, 0,
+                )
+            )  # fmt: skip
+        return out
+    raise ValueError(f"unknown attack {what!r}")
+
+
+def attack(argv: Sequence[str]) -> int:
+    """``mavfakes.py attack``: send an attack from this process and say how many datagrams."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="attack")
+    p.add_argument("what", choices=ATTACKS)
+    p.add_argument("--to", required=True, help="HOST:PORT of the router's network side")
+    p.add_argument("--sysid", type=int, default=245, help="the identity to claim")
+    p.add_argument("--compid", type=int, default=190)
+    p.add_argument("--target", type=int, default=1, help="the vehicle's sysid")
+    p.add_argument("--count", type=int, default=1, help="rounds")
+    p.add_argument("--rate", type=float, default=100.0, help="rounds per second")
+    p.add_argument("--key-hex", help="sign with this key (not the fleet's: a wrong key)")
+    p.add_argument("--frames", help="replay: a file of captured datagrams, one hex per line")
+    args = p.parse_args(argv)
+    host, port = args.to.rsplit(":", 1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    key = bytes.fromhex(args.key_hex) if args.key_hex else None
+    mav = mavlink.MAVLink(None, srcSystem=args.sysid, srcComponent=args.compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 66
+    sent = 0
+    if args.what == "replay":
+        with open(args.frames, encoding="ascii") as f:
+            datagrams = [bytes.fromhex(line) for line in f if line.strip()]
+    else:
+        datagrams = []
+    t0 = time.monotonic()
+    for i in range(args.count):
+        deadline = t0 + i / args.rate
+        while (delay := deadline - time.monotonic()) > 0:
+            time.sleep(delay)
+        if args.what == "replay":
+            batch = datagrams
+        else:
+            batch = [pack(mav, m) for m in _attack_frames(args.what, args.target, i)]
+        for d in batch:
+            sock.sendto(d, (host, int(port)))
+            sent += 1
+    print(f"attack: sent {sent} datagrams", flush=True)
+    return 0
+
+
+def run_attack(what: str, to: tuple[str, int], *args: str, timeout: float = 30.0) -> int:
+    """Run an attack in a process of its own; the number of datagrams it sent."""
+    import subprocess
+
+    proc = subprocess.run(
+        [sys.executable, __file__, "attack", what, "--to", f"{to[0]}:{to[1]}", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"attack {what} failed ({proc.returncode}):\n{proc.stderr}")
+    m = re.search(r"attack: sent (\d+) datagrams", proc.stdout)
+    assert m is not None, proc.stdout
+    return int(m.group(1))
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["attack"]:
+        sys.exit(attack(sys.argv[2:]))
+    sys.exit(f"usage: {sys.argv[0]} attack WHAT --to HOST:PORT ...")
