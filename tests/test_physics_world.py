@@ -377,3 +377,54 @@ def test_inner_loop_gain_bad_input_is_named(args, match):
     # Zero is a valid integral or derivative gain.
     world.set_inner_loop_gain(1, "rate_i", 2, 0.0)
     assert world.inner_loop_gain(1, "rate_i", 2) == 0.0
+
+
+def test_linear_cargo_drag_is_an_option_proportional_to_the_cargo_velocity():
+    only_linear = {
+        "rotor_drag": [0.0, 0.0, 0.0],
+        "vehicle_cd_area": [0.0, 0.0, 0.0],
+        "cargo_cd_area": 0.0,
+        "cargo_linear_drag": 0.5,
+    }
+    for drag, expected in (
+        (only_linear, -0.5 / 0.43),
+        ({**only_linear, "cargo_linear_drag": 0.0}, 0.0),
+    ):
+        world = World(WorldConfig.from_dict({"ground": {"enabled": False}, "drag": drag}))
+        world.reset(PAPER_START)
+        for i in range(2):
+            world.set_external_force(i, (0.0, 0.0, 0.0))
+        vel = np.array([2.0, -1.0, 0.0])
+        world.set_state([v.position for v in world.vehicles], [vel, vel], world.cargo.position, vel)
+        world.step()
+        # Only the cargo feels the air (the taut cables share it with the vehicles): the
+        # momentum of the three bodies changes at -c v_cargo.
+        masses = (1.675, 1.675, 0.43)
+        bodies = (*world.vehicles, world.cargo)
+        dp = sum(m * b.acceleration[:2] for m, b in zip(masses, bodies, strict=True))
+        assert dp == pytest.approx(0.43 * expected * vel[:2], rel=1e-6, abs=1e-9)
+
+
+def test_rotor_drag_holds_its_coefficient_at_the_hover_thrust_with_the_cargo():
+    from sim_bridge.physics.quadrotor import Quadrotor
+    from sim_bridge.physics.vehicle import command_from_thrust
+
+    cfg = WorldConfig.from_dict(
+        {"drag": {"rotor_drag": [0.3, 0.3, 0.0], "vehicle_cd_area": [0, 0, 0]}}
+    )
+    v = cfg.vehicles[0]
+    hover = (v.mass + 0.5 * cfg.cargo.mass) * cfg.g  # 18.5 N for the paper's vehicles
+
+    def drag_x(hover_thrust: float | None, thrust: float) -> float:
+        quad = Quadrotor(v, cfg.inner_loop, cfg.motors, cfg.drag, cfg.g, cfg.dt, hover_thrust)
+        quad.reset((1.0, 0.0, 0.0, 0.0), command_from_thrust(thrust, v.max_thrust, v.thrust_curve))
+        fx, _, _ = quad.forces(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, cfg.dt)
+        return fx
+
+    # At the hover thrust the configured coefficient, elsewhere scaled by sqrt(T / T_hover).
+    assert drag_x(hover, hover) == pytest.approx(-0.3, rel=1e-6)
+    assert drag_x(hover, 0.5 * hover) == pytest.approx(-0.3 * math.sqrt(0.5), rel=1e-6)
+    # The world passes each vehicle's hover thrust in the formation, not its own weight.
+    world = World(cfg)
+    world.reset(PAPER_START)
+    assert [q._hover_thrust for q in world._quads] == pytest.approx([hover, hover])

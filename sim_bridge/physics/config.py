@@ -49,6 +49,13 @@ Drag
       disks' blockage) about 0.10 m^2. Cargo: a 0.15 m box, Cd = 1.05 (cube),
       ``Cd A = 0.024 m^2``. Cable drag (2 mm x 1.7 m, Cd 1.2: 0.004 m^2
       each) is neglected.
+    * optionally, linear cargo drag ``-c v_air`` (``cargo_linear_drag``, N s/m; 0 by
+      default): the viscous form of an independent model, or a bluff cargo at low
+      speed, for robustness runs.
+
+    The rotor-drag coefficients hold at hover rotor speed, i.e. at the hover thrust of
+    each vehicle in the formation: its own weight and half the cargo's (18.5 N for the
+    paper's vehicles); elsewhere they scale with ``sqrt(thrust / hover thrust)``.
 Wind
     Zero by default. Gusts are first-order Gauss-Markov per world axis (the
     Dryden spectrum's low-order shape). Time constants ``L / V``: MIL-F-8785C
@@ -168,6 +175,7 @@ class DragConfig:
     rotor_drag: Vec3 = (0.30, 0.30, 0.0)  #: N s/m, body FLU, at hover rotor speed
     vehicle_cd_area: Vec3 = (0.04, 0.04, 0.10)  #: m^2, Cd * A per world axis
     cargo_cd_area: float = 0.024  #: m^2
+    cargo_linear_drag: float = 0.0  #: N s/m, linear in the cargo's air-relative velocity
 
     @classmethod
     def read(cls, t: Table, default: DragConfig) -> DragConfig:
@@ -178,6 +186,9 @@ class DragConfig:
             rotor_drag=_vec3(t, "rotor_drag", default.rotor_drag, lo=0.0),
             vehicle_cd_area=_vec3(t, "vehicle_cd_area", default.vehicle_cd_area, lo=0.0),
             cargo_cd_area=t.number("cargo_cd_area", default.cargo_cd_area, lo=0.0, hint=" m^2"),
+            cargo_linear_drag=t.number(
+                "cargo_linear_drag", default.cargo_linear_drag, lo=0.0, hint=" N s/m"
+            ),
         )
         t.done()
         return out

@@ -42,9 +42,13 @@ class Quadrotor:
     drag
         Rotor and parasitic drag coefficients.
     g
-        Gravity (m/s^2): rotor speed is taken relative to the hover thrust.
+        Gravity (m/s^2).
     dt
         The world's step (s), for the motor lag's discretisation.
+    hover_thrust
+        The thrust (N) at which the rotor-drag coefficients hold: the vehicle's hover
+        thrust in the formation (the world passes its weight and half the cargo's);
+        ``None``: its own weight.
 
     Attributes
     ----------
@@ -74,7 +78,7 @@ class Quadrotor:
         "_curve",
         "_inertia",
         "_max_torque",
-        "_weight",
+        "_hover_thrust",
         "_motor_alpha",
         "_drag_on",
         "_rotor_drag",
@@ -89,13 +93,16 @@ class Quadrotor:
         drag: DragConfig,
         g: float,
         dt: float,
+        hover_thrust: float | None = None,
     ) -> None:
         self.inner_loop = InnerLoop(inner_loop, vehicle)
         self._max_thrust = vehicle.max_thrust
         self._curve = vehicle.thrust_curve
         self._inertia = vehicle.inertia
         self._max_torque = vehicle.max_torque
-        self._weight = vehicle.mass * g
+        # Rotor drag is given at hover rotor speed (config: the vehicle's hover thrust in the
+        # formation, its weight and half the cargo's); without one, its own weight.
+        self._hover_thrust = vehicle.mass * g if hover_thrust is None else hover_thrust
         self._motor_alpha = 1.0 - math.exp(-dt / motors.time_constant)
         self._drag_on = drag.enabled
         self._rotor_drag = drag.rotor_drag
@@ -222,7 +229,7 @@ class Quadrotor:
                 bx = xx * ax + xy * ay + xz * az
                 by = yx * ax + yy * ay + yz * az
                 bz = zx * ax + zy * ay + zz * az
-                s = math.sqrt(thrust / self._weight)
+                s = math.sqrt(thrust / self._hover_thrust)
                 kr = self._rotor_drag
                 bx *= -kr[0] * s
                 by *= -kr[1] * s

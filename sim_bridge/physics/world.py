@@ -21,7 +21,8 @@ Model
   applied as a bounded impulse; a landed vehicle sits level on its gear.
 * Drag (:mod:`.config` cites the numbers): rotor drag linear in body-frame
   air-relative velocity and parasitic drag quadratic in it for the vehicles,
-  quadratic for the cargo; the air moves with :class:`.wind.WindModel`.
+  quadratic (plus an optional linear term) for the cargo; the air moves with
+  :class:`.wind.WindModel`.
 
 Integration: translational motion of the three bodies with the explicit
 midpoint rule (second order) with thrust, drag and wind held over the step;
@@ -80,7 +81,14 @@ class World:
         d = cfg.drag
         self._drag_on = d.enabled
         self._half_rho_cda_cargo = 0.5 * d.air_density * d.cargo_cd_area
-        self._quads = tuple(Quadrotor(v, cfg.inner_loop, cfg.motors, d, cfg.g, cfg.dt) for v in vs)
+        self._cargo_linear_drag = d.cargo_linear_drag
+        # Each vehicle hovers carrying its own weight and half the cargo's: the rotor speed
+        # its rotor-drag coefficients are given at (config).
+        share = 0.5 * cfg.cargo.mass * cfg.g
+        self._quads = tuple(
+            Quadrotor(v, cfg.inner_loop, cfg.motors, d, cfg.g, cfg.dt, v.mass * cfg.g + share)
+            for v in vs
+        )
         self._solver = ConstraintSolver(
             self._len,
             equilibrium.rest_heights(cfg),
@@ -362,12 +370,13 @@ class World:
         q0, q1 = self._quads
         f0x, f0y, f0z = q0.forces(v[0], v[1], v[2], wx, wy, wz, on_ground[0], dt)
         f1x, f1y, f1z = q1.forces(v[3], v[4], v[5], wx, wy, wz, on_ground[1], dt)
-        # Cargo: gravity and quadratic drag.
+        # Cargo: gravity, quadratic drag and (optionally) linear drag.
         fox = foy = 0.0
         foz = -mass[2] * g
         if self._drag_on:
             ax, ay, az = v[6] - wx, v[7] - wy, v[8] - wz
             c = -self._half_rho_cda_cargo * math.sqrt(ax * ax + ay * ay + az * az)
+            c -= self._cargo_linear_drag
             fox = c * ax
             foy = c * ay
             foz += c * az
