@@ -6,6 +6,10 @@ world is what the vehicles, cables and cargo *are*. ``[world]`` maps onto
 of two tables), and whatever it leaves out defaults to the mission's ``[system]``
 (masses, cable lengths, g), so a plant equals its model unless a mission says
 otherwise. ``[sensors]`` is the offline simulator's measurement noise.
+
+:func:`make_world` puts the world at the mission's start: landed or hovering, and, for a
+hovering start with ``start.theta_s_deg``, the cargo swung to that angle at rest
+(:func:`start_swing`), so the offline simulator and ``sim-bridge`` start alike.
 """
 
 from __future__ import annotations
@@ -15,13 +19,22 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from groundstation.missions import Mission
 from sim_bridge.errors import EmulatorConfigError
 from sim_bridge.physics.config import WorldConfig
 from sim_bridge.physics.world import World
 from twinlift.tables import Table
 
-__all__ = ["SensorNoise", "make_world", "sensor_noise", "world_config", "world_table"]
+__all__ = [
+    "SensorNoise",
+    "make_world",
+    "sensor_noise",
+    "start_swing",
+    "world_config",
+    "world_table",
+]
 
 
 def world_table(mission: Mission) -> dict[str, Any]:
@@ -58,18 +71,47 @@ def make_world(mission: Mission, *, seed: int, on_ground: bool | None = None) ->
     Parameters
     ----------
     mission
-        Its ``[world]`` and ``[start]`` (positions, yaw, on the ground or hovering).
+        Its ``[world]`` and ``[start]`` (positions, yaw, on the ground or hovering, the
+        initial swing ``theta_s_deg``).
     seed
         Seed of the wind gusts.
     on_ground
-        Start landed (True) or hovering (False); ``None``: as the mission says.
+        Start landed (True) or hovering (False); ``None``: as the mission says. A landed
+        start has no initial swing (the cargo rests on the ground).
     """
     world = World(world_config(mission), seed)
     start = mission.start
     landed = start.on_ground if on_ground is None else on_ground
     yaw = [math.radians(y) for y in start.yaw_deg]
     world.reset([start.xi1, start.xi2], on_ground=landed, yaw=yaw)
+    if not landed and start.theta_s_deg:
+        start_swing(world, math.radians(start.theta_s_deg))
     return world
+
+
+def start_swing(world: World, theta_s: float) -> None:
+    """Swing the hovering world's cargo to ``theta_s`` (rad), at rest, cables taut.
+
+    The cargo's rest position turns about the axis from vehicle 1 to vehicle 2 (a
+    right-handed rotation: the sign of theta_s), which keeps both cable lengths; the
+    world's own geometry, not the controller's model, so a plant with other cables swings
+    right too. Nothing has pulled yet: the world reports no cable tension until it steps.
+    """
+    v = world.vehicles
+    p1 = np.asarray(v[0].position, dtype=float)
+    p2 = np.asarray(v[1].position, dtype=float)
+    c = np.asarray(world.cargo.position, dtype=float)
+    k = (p2 - p1) / np.linalg.norm(p2 - p1)
+    r = c - p1
+    cos, sin = math.cos(theta_s), math.sin(theta_s)
+    rotated = r * cos + np.cross(k, r) * sin + k * (k @ r) * (1.0 - cos)
+    world.set_state(
+        [p1, p2],
+        [np.zeros(3), np.zeros(3)],
+        p1 + rotated,
+        np.zeros(3),
+        attitudes=[v[0].attitude, v[1].attitude],
+    )
 
 
 @dataclass(frozen=True)

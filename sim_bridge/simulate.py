@@ -41,7 +41,7 @@ from groundstation.core.setpoint import formation_setpoints
 from groundstation.flight.config import FlightConfig, LimitsConfig
 from groundstation.missions import Mission, load_mission, mission_reference
 from sim_bridge.physics import World
-from sim_bridge.plant import make_world, sensor_noise
+from sim_bridge.plant import make_world, sensor_noise, start_swing
 from twinlift.errors import TwinLiftError
 
 __all__ = ["Outcome", "SimulationResult", "simulate", "start_swing"]
@@ -112,31 +112,6 @@ def _finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def start_swing(world: World, theta_s: float) -> None:
-    """Swing the hovering world's cargo to ``theta_s`` (rad), at rest, cables taut.
-
-    The cargo's rest position turns about the axis from vehicle 1 to vehicle 2 (a
-    right-handed rotation: the sign of theta_s), which keeps both cable lengths; the
-    world's own geometry, not the controller's model, so a plant with other cables swings
-    right too.
-    """
-    v = world.vehicles
-    p1 = np.asarray(v[0].position, dtype=float)
-    p2 = np.asarray(v[1].position, dtype=float)
-    c = np.asarray(world.cargo.position, dtype=float)
-    k = (p2 - p1) / np.linalg.norm(p2 - p1)
-    r = c - p1
-    cos, sin = math.cos(theta_s), math.sin(theta_s)
-    rotated = r * cos + np.cross(k, r) * sin + k * (k @ r) * (1.0 - cos)
-    world.set_state(
-        [p1, p2],
-        [np.zeros(3), np.zeros(3)],
-        p1 + rotated,
-        np.zeros(3),
-        attitudes=[v[0].attitude, v[1].attitude],
-    )
-
-
 #: A run whose vehicles end this far from the target has diverged (m).
 DIVERGED_M = 50.0
 
@@ -172,10 +147,9 @@ def simulate(
         planned = reference
     kind = planned.kind if isinstance(planned, PlannedReference) else type(planned).__name__
     noise = sensor_noise(mission)
+    # (make_world swings the cargo to start.theta_s_deg: sim-bridge starts so too)
     world = make_world(mission, seed=noise.seed if seed is None else seed)
-    swung = bool(mission.start.theta_s_deg)
-    if swung:
-        start_swing(world, math.radians(mission.start.theta_s_deg))
+    swung = bool(mission.start.theta_s_deg) and not mission.start.on_ground
     yaw = [math.radians(y) for y in mission.start.yaw_deg]
     controller = make_controller(controller_name, mission)
     controller.set_reference(planned)

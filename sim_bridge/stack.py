@@ -169,6 +169,32 @@ class EmulatedStack:
         self.imu_pty = emu.wait_line(IMU_PTY_RE, self.start_timeout_s).group(1)
         emu.wait_line(SIM_READY, self.start_timeout_s)
         sensor_cfg = self.workdir / "swing-sensor.toml"
+        start = self.mission.start
+        if start.theta_s_deg and not start.on_ground:
+            # The cargo starts swinging (start.theta_s_deg): no still moment to calibrate in.
+            # The emulated IMU's zero is known from its mounting: write that calibration.
+            self._write_known_calibration(sensor_cfg)
+        else:
+            self._calibrate(sensor_cfg, emu)
+        self._spawn(
+            "swing-sensor",
+            [
+                *console_command("swing-sensor"),
+                "run",
+                "--config",
+                str(sensor_cfg),
+                "--port",
+                self.imu_pty,
+                "--broker",
+                broker.url,
+            ],
+            essential=False,
+        )
+        return self
+
+    def _calibrate(self, sensor_cfg: Path, emu: ChildProcess) -> None:
+        """``swing-sensor calibrate`` on the emulated IMU, the cargo hanging at rest."""
+        assert self.imu_pty is not None
         cal = ChildProcess(
             "swing-sensor calibrate",
             [
@@ -195,21 +221,29 @@ class EmulatedStack:
                 else "sim-bridge still runs"
             )
             raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
-        self._spawn(
-            "swing-sensor",
-            [
-                *console_command("swing-sensor"),
-                "run",
-                "--config",
-                str(sensor_cfg),
-                "--port",
-                self.imu_pty,
-                "--broker",
-                broker.url,
-            ],
-            essential=False,
+
+    def _write_known_calibration(self, sensor_cfg: Path) -> None:
+        """The zero offset the emulator's ``[emulator.imu]`` mounting and bias imply."""
+        import datetime
+        import math
+
+        from sim_bridge.config import EmulatorConfig
+        from swing_sensor.calibration import Calibration
+        from swing_sensor.config import write_calibration
+
+        imu = EmulatorConfig.from_dict(
+            self.mission.raw.get("emulator"), source=self.mission.source
+        ).imu
+        offset = math.radians(imu.mounting_offset_deg + imu.bias_deg)
+        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        write_calibration(sensor_cfg, Calibration(offset_rad=offset, date=now))
+        print(
+            f"groundstation sim: the cargo starts swinging ({self.mission.start.theta_s_deg:g} "
+            f"deg): swing sensor zero from the emulated IMU's mounting ({math.degrees(offset):g} "
+            "deg), not calibrated",
+            file=sys.stderr,
+            flush=True,
         )
-        return self
 
     def dead(self) -> list[ChildProcess]:
         """Children that exited although nobody stopped them."""

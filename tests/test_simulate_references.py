@@ -18,8 +18,8 @@ from groundstation.core.controllers import CONTROLLERS, ControlOutput
 from groundstation.core.references import Hold
 from groundstation.missions import load_mission
 from sim_bridge import simulate as simulate_module
-from sim_bridge.plant import make_world
-from sim_bridge.simulate import simulate, start_swing
+from sim_bridge.plant import make_world, start_swing
+from sim_bridge.simulate import simulate
 
 INDOOR = load_mission("indoor")
 OUTDOOR = load_mission("outdoor")
@@ -118,6 +118,18 @@ def test_start_swing_puts_the_world_at_the_angle_with_both_cables_at_length():
     c = np.asarray(world.cargo.position)
     for i, length in enumerate((INDOOR.system.l1, INDOOR.system.l2)):
         assert np.linalg.norm(np.asarray(world.vehicles[i].position) - c) == pytest.approx(length)
+
+
+def test_the_world_of_a_mission_starts_with_its_initial_swing():
+    """make_world applies start.theta_s_deg: the offline simulator and sim-bridge start alike."""
+    start = dict(INDOOR.table("start"))
+    swung = INDOOR.with_tables(start={**start, "theta_s_deg": 20.0})
+    theta, rate = make_world(swung, seed=0).swing_angle()
+    assert theta == pytest.approx(math.radians(20.0), abs=1e-6) and rate == pytest.approx(0.0)
+    assert make_world(INDOOR, seed=0).swing_angle()[0] == pytest.approx(0.0, abs=1e-9)
+    # A landed start (sim-bridge --ground) has the cargo on the ground: no swing to start.
+    landed = make_world(swung, seed=0, on_ground=True)
+    assert landed.cargo.on_ground
 
 
 def test_a_cargo_resting_on_the_ground_is_a_warning():
