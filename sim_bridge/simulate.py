@@ -26,7 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.core.controllers import CONTROLLERS, SystemState, make_controller
+from groundstation.core.controllers import (
+    CONTROLLERS,
+    GROUPS,
+    SystemState,
+    make_controller,
+)
+from groundstation.core.controllers import controller_names as parse_controller_names
 from groundstation.core.metrics import (
     PAPER_TABLE_ONE,
     FlightMetrics,
@@ -38,6 +44,7 @@ from groundstation.core.metrics import (
 )
 from groundstation.core.references import KINDS, PlannedReference, Reference
 from groundstation.core.setpoint import formation_setpoints
+from groundstation.errors import ControllerError
 from groundstation.flight.config import FlightConfig, LimitsConfig
 from groundstation.missions import Mission, load_mission, mission_reference
 from sim_bridge.physics import World
@@ -349,26 +356,12 @@ class _Watch:
 
 
 # -- CLI ---------------------------------------------------------------------------------------
-#: ``--controller`` shorthands.
-GROUPS = {"both": ("adaptive", "pid"), "all": tuple(CONTROLLERS)}
-
-
 def controller_names(value: str) -> list[str]:
-    """``adaptive``, ``pid,antiswing``, ``both`` (adaptive and pid), ``all``: the names."""
-    names: list[str] = []
-    for part in value.split(","):
-        part = part.strip()
-        for name in GROUPS.get(part, (part,)):
-            if name not in CONTROLLERS:
-                known = ", ".join([*CONTROLLERS, *GROUPS])
-                raise argparse.ArgumentTypeError(
-                    f"unknown controller {name!r} (choose from {known})"
-                )
-            if name not in names:
-                names.append(name)
-    if not names:
-        raise argparse.ArgumentTypeError("no controller given")
-    return names
+    """``--controller``: ``adaptive``, ``pid,antiswing``, ``both`` (adaptive, pid), ``all``."""
+    try:
+        return parse_controller_names(value)
+    except ControllerError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

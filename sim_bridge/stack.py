@@ -1,7 +1,8 @@
 """``groundstation sim``: fly a mission on the emulated stack, as separate processes.
 
-For each flight (one per controller; ``--controller both`` flies two in
-sequence on fresh stacks) the supervisor starts, on loopback and free ports:
+For each flight (one per controller; ``--controller pid,antiswing``, ``both`` (adaptive,
+pid) or ``all`` fly them in sequence on fresh stacks, each with the same reference: the
+mission's, or ``--reference NAME``) the supervisor starts, on loopback and free ports:
 
 1. the MQTT broker (mosquitto if installed, else the embedded amqtt;
    ``swing_sensor.broker``);
@@ -36,12 +37,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge.errors import SimBridgeError
-from twinlift.errors import TwinLiftError
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
     from groundstation.flight.runner import FlightResult, MissionRunner
     from groundstation.missions import Mission
     from swing_sensor.broker import Broker
@@ -302,6 +302,7 @@ async def fly_emulated(
     mission: Mission,
     controller: str,
     *,
+    reference: str | None = None,
     log_dir: str | Path,
     view: bool,
     routers: bool = True,
@@ -311,6 +312,7 @@ async def fly_emulated(
 ) -> FlightResult:
     """Start the stack, fly ``mission`` with ``controller``, tear down; returns the FlightResult.
 
+    ``reference``: the transport's reference kind (``None``: the mission's).
     ``on_runner(runner, stack)`` is called once the runner exists (benchmarks, tests).
     """
     from groundstation.flight.config import FlightConfig
@@ -351,6 +353,7 @@ async def fly_emulated(
                 runner = MissionRunner(
                     derived,
                     controller,
+                    reference=reference,
                     config=with_realtime(
                         FlightConfig.from_raw(derived.raw, derived.source), realtime_priority
                     ),
@@ -377,12 +380,31 @@ async def fly_emulated(
 # --------------------------------------------------------------------------- CLI
 
 
+def _controllers(value: str) -> list[str]:
+    from groundstation.core.controllers import controller_names
+    from groundstation.errors import ControllerError
+
+    try:
+        return controller_names(value)
+    except ControllerError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation sim``."""
-    from groundstation.flight.fly_cli import add_realtime_argument
+    from groundstation.core.controllers import CONTROLLERS
+    from groundstation.flight.fly_cli import add_realtime_argument, add_reference_argument
 
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
-    parser.add_argument("--controller", choices=("adaptive", "pid", "both"), default="adaptive")
+    parser.add_argument(
+        "--controller",
+        type=_controllers,
+        default=["adaptive"],
+        metavar="NAME[,NAME...]",
+        help=f"controllers to fly, one stack each, side by side: {', '.join(CONTROLLERS)}, "
+        "both (adaptive,pid) or all (default: adaptive)",
+    )
+    add_reference_argument(parser)
     parser.add_argument("--log-dir", default="logs", help="directory of the flight logs (MCAP)")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument(
@@ -400,26 +422,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation sim``."""
-    from groundstation.core.metrics import format_table
+    from groundstation.core.metrics import format_metrics, format_table
     from groundstation.errors import MissionError
     from groundstation.flight.config import FlightConfig, FlightConfigError
-    from groundstation.flight.fly_cli import print_result, result_doc, table_from_log, with_realtime
+    from groundstation.flight.fly_cli import (
+        FlightFigures,
+        check_reference,
+        print_result,
+        result_doc,
+        with_realtime,
+    )
     from groundstation.missions import load_mission
 
     try:
         mission = load_mission(args.mission)
-        with_realtime(FlightConfig.from_raw(mission.raw, mission.source), args.realtime_priority)
+        config = FlightConfig.from_raw(mission.raw, mission.source)
+        with_realtime(config, args.realtime_priority)
     except (MissionError, FlightConfigError) as e:
         print(f"groundstation sim: {e}", file=sys.stderr)
         return 2
-    controllers = ["adaptive", "pid"] if args.controller == "both" else [args.controller]
+    problem = check_reference(mission, config, args.reference, "sim")
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
+    controllers = args.controller if isinstance(args.controller, list) else [args.controller]
     results: list[FlightResult] = []
+    figures: list[FlightFigures] = []
     for name in controllers:
         try:
             result = asyncio.run(
                 fly_emulated(
                     mission,
                     name,
+                    reference=args.reference,
                     log_dir=args.log_dir,
                     view=not args.no_view,
                     routers=not args.no_routers,
@@ -432,7 +467,7 @@ def run(args: argparse.Namespace) -> int:
             return 1
         results.append(result)
         if not args.json:
-            print_result(result)
+            figures.append(print_result(result))
         if not result.ok and "operator stop" in result.reason:
             break
     if args.json:
@@ -440,12 +475,16 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(docs if len(docs) > 1 else docs[0], indent=2))
     elif len(results) > 1:
         rows: dict[str, TableOne] = {}
-        for r in results:
-            if r.log_path is not None:
-                with contextlib.suppress(TwinLiftError, OSError, KeyError, ValueError):
-                    for k, v in table_from_log(r.log_path).items():
-                        rows[f"{r.controller} ({k})"] = v
+        metrics: dict[str, FlightMetrics] = {}
+        for r, f in zip(results, figures, strict=True):
+            for k, v in f.tables.items():
+                rows[f"{r.controller} ({k})"] = v
+            for k, m in f.metrics.items():
+                metrics[f"{r.controller} ({k})"] = m
         if rows:
-            print("\nTable I, side by side:")
+            kinds = ", ".join(dict.fromkeys(r.reference for r in results))
+            print(f"\nTable I, side by side ({mission.name}, reference {kinds}):")
             print(format_table(rows))
+            print()
+            print(format_metrics(metrics))
     return 0 if all(r.ok for r in results) else 1

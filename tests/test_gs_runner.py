@@ -145,14 +145,25 @@ class FakeLoop:
         self.phase = "idle"
         self.enforce_limits = True
         self.restarts = 0
+        self.references: list[tuple[Any, str]] = []
+        self.controllers: list[Any] = []
 
     def set_target(self, xi1, xi2) -> None:
         xi1, xi2 = np.asarray(xi1, float), np.asarray(xi2, float)
         self.targets.append((time.monotonic(), xi1, xi2, self.phase))
         self.vehicles[0].position, self.vehicles[1].position = xi1.copy(), xi2.copy()
 
-    def restart(self, t_mono=None) -> float:
+    def set_reference(self, reference) -> None:
+        """A reference: recorded, and the vehicles moved to where it ends."""
+        self.references.append((reference, self.phase))
+        end = reference.sample(reference.end_time)
+        self.vehicles[0].position, self.vehicles[1].position = end.xi1_d, end.xi2_d
+
+    def restart(self, t_mono=None, *, controller=None, reference=None) -> float:
         self.restarts += 1
+        self.controllers.append(controller)
+        if reference is not None:
+            self.set_reference(reference)
         return time.monotonic() if t_mono is None else t_mono
 
     async def run(self, *, until=None, duration_s=None):

@@ -25,11 +25,16 @@ from groundstation.flight.runner import FlightResult, MissionRunner
 from groundstation.missions import Mission
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
 
 __all__ = [
     "fly",
+    "add_reference_argument",
+    "check_reference",
     "table_from_log",
+    "FlightFigures",
+    "figures_from_log",
+    "flight_figures",
     "result_doc",
     "print_result",
     "add_realtime_argument",
@@ -41,22 +46,24 @@ __all__ = [
 
 def table_from_log(path: str | Path) -> dict[str, TableOne]:
     """Table I of a flight log per source (``measured``, ``truth``), as ``replay`` prints it."""
-    from groundstation.flightlog.replay import flight_tables
-
-    return dict(flight_tables(path).tables)
+    return figures_from_log(path).tables
 
 
 async def fly(
     mission: Mission,
     controller: str,
     *,
+    reference: str | None = None,
     log_dir: str | Path | None = "logs",
     view: bool = True,
     config: FlightConfig | None = None,
     install_signals: bool = True,
 ) -> FlightResult:
-    """Fly ``mission`` with ``controller``; Ctrl-C and SIGTERM end the flight safely."""
-    runner = MissionRunner(mission, controller, config=config, log_dir=log_dir, view=view)
+    """Fly ``mission`` with ``controller`` (``reference``: the transport's kind, else the
+    mission's); Ctrl-C and SIGTERM end the flight safely."""
+    runner = MissionRunner(
+        mission, controller, reference=reference, config=config, log_dir=log_dir, view=view
+    )
     loop = asyncio.get_running_loop()
     installed = []
     if install_signals:
@@ -94,34 +101,85 @@ def with_realtime(config: FlightConfig, priority: int | None) -> FlightConfig:
     )
 
 
+def add_reference_argument(parser: argparse.ArgumentParser) -> None:
+    """``--reference NAME``: the transport's reference kind instead of the mission's."""
+    from groundstation.core.references import KINDS
+
+    parser.add_argument(
+        "--reference",
+        choices=KINDS,
+        default=None,
+        help="reference the transport follows, instead of the mission's [reference] kind "
+        "(the built-in missions: step, the paper's)",
+    )
+
+
+def check_reference(
+    mission: Mission, config: FlightConfig, reference: str | None, command: str
+) -> str | None:
+    """Plan the transport's reference from the mission's start: the error, or None if fine.
+
+    The flight plans it again in preflight and at the transport's start; this says at once,
+    before any link or process is started, when it cannot fly.
+    """
+    from groundstation.flight.transport import TransportPlan
+
+    try:
+        TransportPlan.for_flight(mission, config, reference).plan()
+    except TwinLiftError as e:
+        return f"groundstation {command}: {e}"
+    return None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation fly``."""
+    from groundstation.core.controllers import CONTROLLERS
+
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
-    parser.add_argument("--controller", choices=("adaptive", "pid"), default="adaptive")
+    parser.add_argument("--controller", choices=tuple(CONTROLLERS), default="adaptive")
+    add_reference_argument(parser)
     parser.add_argument("--log-dir", default="logs", help="directory of the flight log (MCAP)")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument("--json", action="store_true", help="print the result and Table I as JSON")
     add_realtime_argument(parser)
 
 
-def _tables(result: FlightResult) -> dict[str, TableOne]:
+@dataclasses.dataclass(frozen=True)
+class FlightFigures:
+    """Table I and the transport metrics of one flight, per source (measured, truth)."""
+
+    tables: dict[str, TableOne] = dataclasses.field(default_factory=dict)
+    metrics: dict[str, FlightMetrics] = dataclasses.field(default_factory=dict)
+
+
+def figures_from_log(path: str | Path) -> FlightFigures:
+    """Table I and the transport metrics of a flight log, as ``replay`` computes them."""
+    from groundstation.flightlog.replay import flight_tables
+
+    r = flight_tables(path)
+    return FlightFigures(dict(r.tables), dict(r.metrics))
+
+
+def flight_figures(result: FlightResult) -> FlightFigures:
+    """The figures of ``result`` from its log (none if it never reached the transport)."""
     if result.log_path is None or Phase.TRANSPORT not in result.phases:
-        return {}
+        return FlightFigures()
     try:
-        return table_from_log(result.log_path)
+        return figures_from_log(result.log_path)
     except (TwinLiftError, OSError, KeyError, ValueError) as e:
         print(f"groundstation: no Table I from {result.log_path}: {e}", file=sys.stderr)
-        return {}
+        return FlightFigures()
 
 
-def result_doc(result: FlightResult, tables: dict[str, TableOne] | None = None) -> dict[str, Any]:
-    """JSON form of a flight's result, with Table I from its log."""
-    tables = _tables(result) if tables is None else tables
+def result_doc(result: FlightResult, figures: FlightFigures | None = None) -> dict[str, Any]:
+    """JSON form of a flight's result, with Table I and the metrics from its log."""
+    figures = flight_figures(result) if figures is None else figures
     st = result.stats
     return {
         "outcome": result.outcome,
         "reason": result.reason,
         "controller": result.controller,
+        "reference": result.reference,
         "log": str(result.log_path) if result.log_path else None,
         "phases": result.phases,
         "loop": {
@@ -133,32 +191,43 @@ def result_doc(result: FlightResult, tables: dict[str, TableOne] | None = None) 
             "swing_not_ok": st.swing_not_ok,
             "long_dt_ticks": st.long_dt_ticks,
         },
-        "table_one": {k: v.to_json() for k, v in tables.items()},
+        "table_one": {k: v.to_json() for k, v in figures.tables.items()},
+        "metrics": {k: v.to_json() for k, v in figures.metrics.items()},
     }
 
 
 def print_result(
     result: FlightResult, *, as_json: bool = False, stream: TextIO | None = None
-) -> None:
-    """Print how the flight ended and its Table I (from the log)."""
-    from groundstation.core.metrics import format_table
+) -> FlightFigures:
+    """Print how the flight ended, its Table I and metrics (from the log); returns them."""
+    from groundstation.core.metrics import format_metrics, format_table
 
     stream = stream or sys.stdout
-    tables = _tables(result)
+    figures = flight_figures(result)
     if as_json:
-        print(json.dumps(result_doc(result, tables), indent=2), file=stream)
-        return
+        print(json.dumps(result_doc(result, figures), indent=2), file=stream)
+        return figures
     st = result.stats
-    print(f"flight {result.outcome}" + (f": {result.reason}" if result.reason else ""), file=stream)
+    print(
+        f"flight {result.outcome}"
+        + (f": {result.reason}" if result.reason else "")
+        + f" ({result.controller}, reference {result.reference})",
+        file=stream,
+    )
     print(f"log: {result.log_path}", file=stream)
     print(
         f"loop: {st.ticks} ticks, {st.missed_deadlines} missed deadlines, "
         f"stale {st.stale}, {st.saturations} saturated ticks",
         file=stream,
     )
-    if tables:
-        rows = {f"{result.controller} ({k})": v for k, v in tables.items()}
+    if figures.tables:
+        rows = {f"{result.controller} ({k})": v for k, v in figures.tables.items()}
         print(format_table(rows), file=stream)
+        print(
+            format_metrics({f"{result.controller} ({k})": v for k, v in figures.metrics.items()}),
+            file=stream,
+        )
+    return figures
 
 
 def run(args: argparse.Namespace) -> int:
@@ -173,8 +242,19 @@ def run(args: argparse.Namespace) -> int:
     except (MissionError, FlightConfigError) as e:
         print(f"groundstation fly: {e}", file=sys.stderr)
         return 2
+    problem = check_reference(mission, config, args.reference, "fly")
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
     result = asyncio.run(
-        fly(mission, args.controller, log_dir=args.log_dir, view=not args.no_view, config=config)
+        fly(
+            mission,
+            args.controller,
+            reference=args.reference,
+            log_dir=args.log_dir,
+            view=not args.no_view,
+            config=config,
+        )
     )
     print_result(result, as_json=args.json)
     return 0 if result.ok else 1

@@ -234,14 +234,31 @@ class ControlLoop:
         self.t_mission0 = time.monotonic() if t_mono is None else t_mono
         self._last_t = None
 
-    def restart(self, t_mono: float | None = None) -> float:
+    def restart(
+        self,
+        t_mono: float | None = None,
+        *,
+        controller: Controller | None = None,
+        reference: Reference | None = None,
+    ) -> float:
         """A fresh controller whose time zero is ``t_mono`` (now); returns that time.
 
-        The transport starts so, as the offline simulation does: estimates and
-        integrators forgotten, the reference kept.
+        The transport starts so, as the offline simulation does. Without ``controller``
+        the loop's own is reset (estimates and integrators forgotten) and, if given, set
+        to ``reference``; with it, ``controller`` takes over: a fresh one already following
+        ``reference``, its gain designs made off the loop, so nothing slow runs here.
         """
-        self.controller.reset()
+        if controller is None:
+            self.controller.reset()
+        elif reference is None:
+            raise ValueError("a controller taking over needs the reference it follows")
+        else:
+            self.controller = controller
         self.restart_clock(t_mono)
+        if reference is not None:
+            if controller is None:
+                self.controller.set_reference(reference)
+            self._follow(reference)
         return self.t_mission0
 
     def set_target(self, xi1_d: ArrayLike, xi2_d: ArrayLike) -> None:
@@ -250,8 +267,11 @@ class ControlLoop:
 
     def set_reference(self, reference: Reference) -> None:
         """Have the controller follow ``reference`` (controller time: :meth:`restart_clock`)."""
-        self.reference = reference
         self.controller.set_reference(reference)
+        self._follow(reference)
+
+    def _follow(self, reference: Reference) -> None:
+        self.reference = reference
         now = reference.sample(0.0 if self._last_t is None else self._last_t)
         self.target = (now.xi1_d, now.xi2_d)
 

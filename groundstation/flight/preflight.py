@@ -15,7 +15,10 @@ checks:
 * MPC_THR_HOVER, THR_MDL_FAC, COM_OF_LOSS_T read; COM_OF_LOSS_T at most
   :data:`MAX_OFFBOARD_LOSS_S`, so a stalled ground station ends in the failsafe;
 * each vehicle's thrust model reconciled with the autopilot's
-  (:mod:`~groundstation.flight.thrust_models`).
+  (:mod:`~groundstation.flight.thrust_models`);
+* the transport's reference planned from the mission's start formation and within the
+  limits (:mod:`~groundstation.flight.transport`; it is planned again from the measured
+  formation when the transport starts).
 
 Every wait is bounded by ``flight.preflight_timeout_s`` and ends at once on a stop
 request (Ctrl-C). What the checks log (unreadable parameters, thrust models,
@@ -35,11 +38,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from groundstation.core.setpoint import ThrustModel
-from groundstation.errors import TwinLiftError
+from groundstation.errors import MissionError, TwinLiftError
 from groundstation.flight.config import FlightSettings
 from groundstation.flight.errors import PreflightError
 from groundstation.flight.phases import EventKind
 from groundstation.flight.thrust_models import ThrustModelChoice, reconcile_thrust_model
+from groundstation.flight.transport import TransportPlan
 from groundstation.flight.vehicle_link import (
     AttitudeSample,
     LandedState,
@@ -85,6 +89,7 @@ CHECKLIST: dict[str, str] = {
     "vehicle2.offboard_loss": f"vehicle 2: offboard-loss failsafe within {MAX_OFFBOARD_LOSS_S:g} s",
     "vehicle1.thrust_model": "vehicle 1: thrust model matches the autopilot's",
     "vehicle2.thrust_model": "vehicle 2: thrust model matches the autopilot's",
+    "reference": "the transport's reference within the limits from the start formation",
 }
 
 
@@ -236,6 +241,8 @@ class Preflight:
         The flight's event log.
     should_stop
         Returns why to stop now (an operator stop), None to go on.
+    transport
+        Plans the transport's reference (default: the mission's, no geofence).
     """
 
     def __init__(
@@ -246,8 +253,11 @@ class Preflight:
         swing: PreflightSwing,
         log: EventLog,
         should_stop: Callable[[], str | None] = lambda: None,
+        *,
+        transport: TransportPlan | None = None,
     ) -> None:
         self.mission = mission
+        self.transport = transport or TransportPlan(mission)
         self.settings = settings
         self.vehicles = list(vehicles)
         self.swing = swing
@@ -309,6 +319,7 @@ class Preflight:
         for v in self.vehicles:
             await self._check_params(v)
         self._check_thrust_models()
+        await self._check_reference()
         self.log.event(
             EventKind.INFO,
             message="preflight passed",
@@ -458,6 +469,28 @@ class Preflight:
                 status=CheckStatus.WARNING if choice.warning else CheckStatus.PASSED,
                 message=choice.message if choice.warning else "",
             )
+
+    async def _check_reference(self) -> None:
+        """Plan the transport's reference from the mission's start (off the event loop)."""
+        self._current = "reference"
+        try:
+            planned = await self._stop_aware(asyncio.to_thread(self.transport.plan))
+        except MissionError as e:
+            raise self._fail(str(e), {"kind": self.transport.kind_name}) from e
+        report = planned.report
+        measured: dict[str, Any] = {
+            "kind": planned.kind,
+            "description": planned.description,
+            "duration_s": planned.end_time,
+        }
+        if report is not None:
+            measured.update(
+                peak_tilt_deg=report.peak_tilt_deg,
+                peak_thrust_n=report.peak_thrust_n,
+                min_tension_n=report.min_tension_n,
+                peak_swing_deg=report.peak_swing_deg,
+            )
+        self._pass(measured)
 
 
 def _healthy(v: PreflightVehicle) -> Callable[[], bool]:

@@ -52,6 +52,7 @@ from groundstation.flight.preflight import (
 )
 from groundstation.flight.realtime import realtime_priority, short_gil_switch
 from groundstation.flight.sequencer import FlightVehicle, PhaseSequencer, StopFlight
+from groundstation.flight.transport import TransportPlan
 from groundstation.flight.truth import listen_for_truth, truth_message
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
 from groundstation.flightlog import schema as logschema
@@ -133,6 +134,8 @@ class FlightResult:
     stats: LoopStats = field(default_factory=LoopStats)
     phases: list[Phase] = field(default_factory=list)
     preflight: PreflightReport | None = None
+    #: The reference kind the transport flies (or would have).
+    reference: str = "step"
 
     @property
     def ok(self) -> bool:
@@ -148,7 +151,10 @@ class MissionRunner:
     mission
         The mission to fly.
     controller_name
-        ``adaptive`` or ``pid``.
+        ``adaptive``, ``pid`` or ``antiswing``.
+    reference
+        The transport's reference kind (``step``, ``smooth``, ``shaped``, ``waypoints``);
+        ``None``: the mission's ``reference.kind``.
     config
         The flight tables; read from the mission if omitted.
     log_dir
@@ -165,6 +171,7 @@ class MissionRunner:
         mission: Mission,
         controller_name: str = "adaptive",
         *,
+        reference: str | None = None,
         config: FlightConfig | None = None,
         log_dir: str | Path | None = "logs",
         view: bool = True,
@@ -173,6 +180,8 @@ class MissionRunner:
         self.mission = mission
         self.controller_name = controller_name
         self.config = config or FlightConfig.from_raw(mission.raw, mission.source)
+        #: Plans the transport's reference (preflight, then at the transport's start).
+        self.transport = TransportPlan.for_flight(mission, self.config, reference, controller_name)
         self.log_dir = log_dir
         self.show_view = view
         self.state = FlightState()
@@ -234,7 +243,7 @@ class MissionRunner:
             self.mission,
             self.controller_name,
             log_dir=self.log_dir,
-            extra_metadata={"links": json.dumps(links)},
+            extra_metadata={"links": json.dumps(links), "reference": self.transport.kind_name},
         ) as rec:
             yield rec
 
@@ -294,7 +303,14 @@ class MissionRunner:
         stats = self.loop.stats if self.loop is not None else LoopStats()
         report = self.preflight.report if self.preflight is not None else None
         return FlightResult(
-            outcome, reason, log_path, self.controller_name, stats, self.state.phases, report
+            outcome,
+            reason,
+            log_path,
+            self.controller_name,
+            stats,
+            self.state.phases,
+            report,
+            self.transport.kind_name,
         )
 
     async def _fly(
@@ -307,10 +323,22 @@ class MissionRunner:
         view = asyncio.create_task(LiveView(self.snapshot).run()) if self.show_view else None
         m, config = self.mission, self.config
         seq = self.sequencer = PhaseSequencer(
-            m, config, vehicles, log, self.state, self._make_loop(vehicles, swing, log)
+            m,
+            config,
+            vehicles,
+            log,
+            self.state,
+            self._make_loop(vehicles, swing, log),
+            transport=self.transport,
         )
         pre = self.preflight = Preflight(
-            m, config.flight, vehicles, swing, log, lambda: self.state.stop_requested
+            m,
+            config.flight,
+            vehicles,
+            swing,
+            log,
+            lambda: self.state.stop_requested,
+            transport=self.transport,
         )
         abort_action = config.policy.abort_action
         outcome, reason = Outcome.COMPLETED, ""

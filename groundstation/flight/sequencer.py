@@ -5,9 +5,15 @@ Phases after ``preflight``: ``arm`` (confirmed from the heartbeat) -> ``takeoff`
 ``offboard`` (setpoints streamed for ``flight.offboard_warmup_s`` before OFFBOARD
 is requested, confirmed from the heartbeat; the target then ramps from where the
 vehicles are to the start formation at ``flight.climb_speed_mps``) ->
-``transport`` (waypoints, then the target, for the mission's ``duration_s``; time
-zero of Table I, a fresh controller) -> ``hover`` -> ``land`` -> ``disarm``; or
-``hold`` with ``flight.land = false``.
+``transport`` (the reference planned from where the vehicles are, for the mission's
+``duration_s``; time zero of Table I, a fresh controller) -> ``hover`` -> ``land`` ->
+``disarm``; or ``hold`` with ``flight.land = false``.
+
+The transport's reference (:mod:`~groundstation.flight.transport`) is planned again at
+the transport's start from the measured formation, in a worker thread while the loop
+holds the start; one that cannot be planned there ends the flight (``policy.abort_action``)
+before the transport starts. The controller's time restarts at 0 with it. Under
+``step`` the older ``[[target.waypoints]]`` are flown as holds, each until reached.
 
 While waiting, every 20 ms, :meth:`PhaseSequencer.check` turns an operator stop,
 a failed or policy-stopped control loop, a disconnected vehicle or one that left
@@ -27,11 +33,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.errors import TwinLiftError
+from groundstation.core.controllers import Controller
+from groundstation.core.references import PlannedReference, Reference
+from groundstation.errors import MissionError, TwinLiftError
 from groundstation.flight.config import AbortAction, FlightConfig, PolicyAction, TakeoffMode
 from groundstation.flight.loop import TickResult
 from groundstation.flight.phases import EventKind, FlightState, Phase
 from groundstation.flight.preflight import EventLog, PreflightReport
+from groundstation.flight.transport import PreparedTransport, TransportPlan
 from groundstation.flight.vehicle_link import (
     LandedState,
     StateSample,
@@ -55,6 +64,8 @@ Vec = NDArray[np.float64]
 #: How long both vehicles may take to leave OFFBOARD once commanded (modes come with the 1 Hz
 #: heartbeat), while the loop keeps streaming.
 LEAVE_OFFBOARD_S = 2.5
+#: Longest the transport's reference may take to plan (and design) at the transport's start.
+PLAN_TIMEOUT_S = 30.0
 
 
 class StopFlight(Exception):  # noqa: N818 - control flow, not an error
@@ -110,7 +121,15 @@ class FlightLoop(Protocol):
 
     def set_target(self, xi1_d: ArrayLike, xi2_d: ArrayLike) -> None: ...
 
-    def restart(self, t_mono: float | None = None) -> float: ...
+    def set_reference(self, reference: Reference) -> None: ...
+
+    def restart(
+        self,
+        t_mono: float | None = None,
+        *,
+        controller: Controller | None = None,
+        reference: Reference | None = None,
+    ) -> float: ...
 
     async def run(
         self,
@@ -192,6 +211,9 @@ class PhaseSequencer:
         The flight's shared state (phase, stop requests).
     make_loop
         Builds the control loop when offboard starts.
+    transport
+        Plans the transport's reference; default: the mission's kind, the ``[limits]``
+        geofence.
     """
 
     def __init__(
@@ -202,9 +224,14 @@ class PhaseSequencer:
         log: EventLog,
         state: FlightState,
         make_loop: LoopFactory,
+        *,
+        transport: TransportPlan | None = None,
     ) -> None:
         self.mission = mission
         self.config = config
+        self.transport = transport or TransportPlan.for_flight(mission, config)
+        #: The reference the transport flies (once planned at its start).
+        self.reference: PlannedReference | None = None
         self.vehicles = list(vehicles)
         self.log = log
         self.state = state
@@ -346,14 +373,42 @@ class PhaseSequencer:
             self.enter(Phase.HOLD)
             await self._leave_offboard(AbortAction.HOLD)
 
+    async def _plan_transport(self, start: Vec) -> PreparedTransport:
+        """The transport's reference from ``start`` (worker thread; the loop holds meanwhile).
+
+        :class:`StopFlight` (``policy.abort_action``) if it cannot be planned there.
+        """
+        task = asyncio.ensure_future(asyncio.to_thread(self.transport.prepare, start))
+        try:
+            await self.wait(task.done, PLAN_TIMEOUT_S, "planning the transport's reference")
+            return task.result()
+        except MissionError as e:
+            raise StopFlight(
+                PolicyAction.ABORT, self.config.policy.abort_action, f"reference: {e}"
+            ) from e
+        finally:
+            if not task.done():
+                task.cancel()  # (the thread finishes on its own; its result is dropped)
+
     async def _transport(self, loop: FlightLoop) -> None:
         """Transport (time zero of Table I, a fresh controller as offline), then hover."""
         m, fl = self.mission, self.config.flight
-        self.transport_t0 = t0 = loop.restart()
+        start = np.concatenate([_position(v) for v in self.vehicles])
+        prepared = await self._plan_transport(start)
+        planned = self.reference = prepared.reference
+        # Nothing awaits from here to the phase event: the next tick flies the reference at
+        # t = 0 with the fresh controller prepared for it.
+        self.transport_t0 = t0 = loop.restart(controller=prepared.controller, reference=planned)
         tx1, tx2 = np.asarray(m.target.xi1, float), np.asarray(m.target.xi2, float)
-        self.enter(Phase.TRANSPORT, target_xi1=_vec(tx1), target_xi2=_vec(tx2))
+        self.enter(
+            Phase.TRANSPORT,
+            target_xi1=_vec(tx1),
+            target_xi2=_vec(tx2),
+            reference=self.transport.describe(planned, start),
+        )
         t_end = t0 + m.duration_s
-        for k, (w1, w2) in enumerate(m.target.waypoints):
+        holds = self.transport.holds
+        for k, (w1, w2) in enumerate(holds):
             loop.set_target(w1, w2)
             self.log.event(
                 EventKind.WAYPOINT,
@@ -366,7 +421,8 @@ class PhaseSequencer:
                 max(1.0, t_end - time.monotonic()),
                 f"waypoint {k + 1}",
             )
-        loop.set_target(tx1, tx2)
+        if holds:
+            loop.set_target(tx1, tx2)
         await self.wait(lambda: time.monotonic() >= t_end, m.duration_s + 1.0, "transport")
         self.enter(Phase.HOVER, target_xi1=_vec(tx1), target_xi2=_vec(tx2))
         t_hover = time.monotonic() + fl.hover_s

@@ -37,6 +37,11 @@ INTERNAL_NAMES = {
     "G_t": "G_t",
     "Phi_hat": "Phi_hat",
     "omega_hat": "omega_hat",
+    # antiswing: which law ran and why, the swing it plans and the vehicles' lead
+    "mode": "mode",
+    "degraded": "degraded",
+    "theta_ref": "theta_ref",
+    "lead": "lead",
 }
 
 

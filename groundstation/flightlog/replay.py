@@ -24,7 +24,17 @@ its ``--rates`` lists every channel's message count and rate against the
 catalogue (:func:`groundstation.flightlog.reader.check_channel_rates`).
 
 The flight app prints its Table I with :func:`flight_tables` on the log it
-just wrote, so ``replay`` of that log prints the same table.
+just wrote, so ``replay`` of that log prints the same table. Beside Table I, per
+source, the transport metrics of :class:`~groundstation.core.metrics.FlightMetrics`
+(arrival, time above 5 deg, tracking along the reference from ``/control/input``,
+peak commanded tilt and thrust and effort from ``/control/output``, the smallest cable
+tension from ``/truth`` when recorded); the swing is interpolated onto the position
+samples for them.
+
+:func:`rerun_controller` feeds a log's ``/control/input`` through a fresh controller
+with the references the flight gave it: the holds before the transport (its
+``xi1_d``/``xi2_d``), and from the transport on the reference the transport phase event
+describes, planned again from the mission in the log, from the logged start formation.
 """
 
 from __future__ import annotations
@@ -38,13 +48,13 @@ import numpy as np
 import tomllib
 from numpy.typing import NDArray
 
-from groundstation.core.references import Hold
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import ReplayError
 from groundstation.flightlog.reader import FlightLog, iter_messages, read_log
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
+    from groundstation.core.references import Reference
 
 __all__ = [
     "ReplayError",
@@ -55,6 +65,8 @@ __all__ = [
     "flight_tables",
     "rerun_controller",
     "RerunResult",
+    "logged_reference",
+    "replan_reference",
 ]
 
 Vec = NDArray[np.float64]
@@ -99,6 +111,8 @@ class ReplayResult:
     targets: tuple[Vec, Vec]
     target_source: str
     notes: list[str] = field(default_factory=list)
+    #: transport metrics beyond Table I, per source
+    metrics: dict[str, FlightMetrics] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -109,6 +123,7 @@ class ReplayResult:
     def to_json(self) -> dict[str, Any]:
         """``{"measured": {...}, "truth": {...}, "log": {...}}`` (keys as in Table I)."""
         out: dict[str, Any] = {src: table.to_json() for src, table in self.tables.items()}
+        out["metrics"] = {src: m.to_json() for src, m in self.metrics.items()}
         out["log"] = {
             **self.log.summary_dict(),
             "t0_source": self.t0_source,
@@ -298,11 +313,82 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     if truth is not None:
         series["truth"] = truth
     tables = {}
+    metrics = {}
     for name, s in series.items():
         tables[name] = table_one(s.t, s.swing_angle, s.xi1, s.xi2, xi1_d, xi2_d, swing_t=s.swing_t)
+        metrics[name] = _flight_metrics(log, s, t0, t_end, (xi1_d, xi2_d))
     return ReplayResult(
-        log, tables, series, t0, t_end, t0_source, (xi1_d, xi2_d), target_source, notes
+        log, tables, series, t0, t_end, t0_source, (xi1_d, xi2_d), target_source, notes, metrics
     )
+
+
+def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, rows: Vec) -> Vec:
+    """``rows`` (one per message of ``topic``) in the window, interpolated onto ``t``."""
+    times = log.topic(topic).times(t0)
+    sel = _window(log.topic(topic).log_time_ns, t0, t_end)
+    tt, vv = _finite_rows(times[sel], rows[sel].reshape(int(sel.sum()), -1))
+    if len(tt) == 0:
+        return np.full((len(t), rows.reshape(len(rows), -1).shape[1]), np.nan)
+    return _interp_rows(t, tt, vv)
+
+
+def _flight_metrics(
+    log: FlightLog, s: FlightSeries, t0: int, t_end: int, targets: tuple[Vec, Vec]
+) -> FlightMetrics:
+    """The transport metrics of one source (module docstring)."""
+    from groundstation.core.metrics import flight_metrics
+
+    theta = np.interp(s.t, s.swing_t, s.swing_angle)
+    inputs = log.topic(logschema.CONTROL_INPUT_TOPIC)
+    outputs = log.topic(logschema.CONTROL_OUTPUT_TOPIC)
+    desired = (
+        np.column_stack([inputs.field("xi1_d"), inputs.field("xi2_d")]) if len(inputs) else None
+    )
+    xi_d = (
+        _on(s.t, log, logschema.CONTROL_INPUT_TOPIC, t0, t_end, desired)
+        if desired is not None and desired.ndim == 2 and desired.shape[1] == 6
+        else np.full((len(s.t), 6), np.nan)
+    )
+    n = len(s.t)
+    u = np.full((n, 6), np.nan)
+    tilt = np.full((n, 2), np.nan)
+    thrust = np.full((n, 2), np.nan)
+    if len(outputs):
+        sp = [m.get("setpoints") or [{}, {}] for m in outputs.messages]
+        per = np.array(
+            [
+                [_num(x[i].get(k)) for i in (0, 1) for k in ("tilt_deg", "thrust_normalised")]
+                for x in sp
+            ]
+        )
+        topic = logschema.CONTROL_OUTPUT_TOPIC
+        u = _on(s.t, log, topic, t0, t_end, outputs.field("thrust_vectors"))
+        tilt = _on(s.t, log, topic, t0, t_end, per[:, [0, 2]])
+        thrust = _on(s.t, log, topic, t0, t_end, per[:, [1, 3]])
+    tension = np.full((n, 2), np.nan)
+    truth = log.topic(logschema.TRUTH_TOPIC)
+    if len(truth):
+        tension = _on(s.t, log, logschema.TRUTH_TOPIC, t0, t_end, truth.field("cable_tensions"))
+    return flight_metrics(
+        s.t,
+        theta,
+        s.xi1,
+        s.xi2,
+        targets[0],
+        targets[1],
+        xi_d,
+        cable_tensions=tension,
+        tilt_deg=tilt,
+        thrust=thrust,
+        thrust_vectors=u,
+    )
+
+
+def _num(x: Any) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 # --------------------------------------------------------------------------- re-run
@@ -318,14 +404,65 @@ class RerunResult:
     max_abs_difference_n: float
 
 
+def logged_reference(flight: FlightLog) -> dict[str, Any] | None:
+    """The ``reference`` of the log's transport phase event (None: an older log, a step)."""
+    for _, msg in iter_messages(flight, logschema.MISSION_EVENT_TOPIC):
+        if msg.get("event") == "phase" and msg.get("phase") == logschema.TRANSPORT_PHASE:
+            ref = msg.get("reference")
+            return ref if isinstance(ref, dict) else None
+    return None
+
+
+def replan_reference(flight: FlightLog, mission: Any) -> Reference | None:
+    """The transport's reference planned again as the log describes it (None if none logged).
+
+    Raises
+    ------
+    ReplayError
+        If it cannot be planned again, or comes out unlike the logged one.
+    """
+    from groundstation.errors import MissionError
+    from groundstation.missions import mission_reference
+
+    logged = logged_reference(flight)
+    if logged is None:
+        return None
+    fence = logged.get("geofence")
+    try:
+        planned = mission_reference(
+            mission,
+            str(logged["kind"]),
+            start=np.asarray(logged["start"], dtype=float),
+            geofence=None if fence is None else (fence[0], fence[1]),
+        )
+    except (MissionError, KeyError, TypeError, ValueError) as e:
+        raise ReplayError(
+            f"{flight.path}: the logged reference cannot be planned again: {e}"
+        ) from None
+    if planned.description != logged.get("description") or planned.end_time != logged.get(
+        "duration_s"
+    ):
+        raise ReplayError(
+            f"{flight.path}: the reference planned again ({planned.description}, "
+            f"{planned.end_time!r} s) is not the logged one ({logged.get('description')}, "
+            f"{logged.get('duration_s')!r} s): another version of the planner?"
+        )
+    return planned
+
+
 def rerun_controller(log: FlightLog | str | Path, controller: str | None = None) -> RerunResult:
     """Replay ``/control/input`` through the named controller and compare with ``/control/output``.
 
-    The controller is built from the mission recorded in the log, reset where the flight runner
-    resets it (start of the transport phase), and given each recorded target. Controllers are pure
-    and deterministic, so a faithful replay reproduces the logged outputs exactly.
+    The controller is built from the mission recorded in the log and given the references the
+    flight gave it: each recorded hold target; at the start of the transport phase, as the
+    flight runner does, a fresh controller following the transport's reference, planned again
+    from the logged start formation (:func:`replan_reference`; an older log without one: the
+    controller reset); a hold after that, such as a waypoint of ``step``, shows as a target
+    the reference does not give. Controllers are pure and deterministic, so a faithful replay
+    reproduces the logged outputs exactly.
     """
     from groundstation.core.controllers import SystemState, make_controller
+    from groundstation.core.references import Hold
     from groundstation.missions import load_mission_text
 
     flight = log if isinstance(log, FlightLog) else read_log(log)
@@ -337,6 +474,9 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     outputs = {m.get("tick"): m for _, m in iter_messages(flight, logschema.CONTROL_OUTPUT_TOPIC)}
     mission = load_mission_text(text, info.get("mission_name") or "log")
     ctrl = make_controller(name, mission)
+    transport = replan_reference(flight, mission)
+    following: Reference | None = None
+    started = False
     phase = None
     target = None
     ticks = 0
@@ -344,12 +484,22 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     for _, m in iter_messages(flight, logschema.CONTROL_INPUT_TOPIC):
         if m.get("phase") != phase:
             phase = m.get("phase")
-            if phase == logschema.TRANSPORT_PHASE:
-                ctrl.reset()
+            if phase == logschema.TRANSPORT_PHASE and not started:
+                started = True
+                if transport is None:
+                    ctrl.reset()
+                else:
+                    ctrl = make_controller(name, mission)
+                    ctrl.set_reference(transport)
+                    following = transport
         xi1_d, xi2_d = m.get("xi1_d"), m.get("xi2_d")
         if xi1_d is not None and xi2_d is not None and (xi1_d, xi2_d) != target:
             target = (xi1_d, xi2_d)
-            ctrl.set_reference(Hold(xi1_d, xi2_d))
+            # Following the transport's reference, its own targets are no holds.
+            given = following.sample(m["t"]) if following is not None else None
+            if given is None or (given.xi1_d.tolist(), given.xi2_d.tolist()) != target:
+                following = None
+                ctrl.set_reference(Hold(xi1_d, xi2_d))
         state = SystemState.from_arrays(
             m["xi1"], m["xi2"], m["v1"], m["v2"], m["swing_angle"], m["swing_rate"]
         )

@@ -73,7 +73,9 @@ METADATA_KEYS: Final[dict[str, str]] = {
     "mission_name": "mission name (built-in name or file stem)",
     "mission_path": "path of the mission file, if any",
     "mission_toml": "the mission file's TOML text, verbatim",
-    "controller": "controller name (adaptive | pid)",
+    "controller": "controller name (adaptive | pid | antiswing)",
+    "reference": "the transport's reference kind (step | smooth | shaped | waypoints); the "
+    "transport phase event holds its parameters and start",
     "control_rate_hz": "control loop rate the flight was configured for",
     "target_xi1": "JSON [x, y, z]: quadrotor 1's desired position (ENU, m)",
     "target_xi2": "JSON [x, y, z]: quadrotor 2's desired position (ENU, m)",
@@ -229,6 +231,16 @@ CONTROL_OUTPUT_SCHEMA: Final = _schema(
         },
         "setpoints": {"type": "array", "items": _SETPOINT, "minItems": 2, "maxItems": 2},
         "saturated": _BOOL,
+        "mode": {
+            "type": "string",
+            "description": "antiswing: the law that ran (lqr | safe, the safe law)",
+        },
+        "degraded": {
+            "type": "string",
+            "description": "antiswing: why the safe law ran ('' while the LQR flies)",
+        },
+        "theta_ref": _num("antiswing: the swing the reference's acceleration implies, rad"),
+        "lead": _vec(6, "antiswing: how far the vehicles lead the reference to fly it, m"),
         "internals": {"type": "object", "description": "any other controller internals"},
     },
     ["t", "controller", "thrust_vectors", "setpoints"],
@@ -279,6 +291,20 @@ MISSION_EVENT_SCHEMA: Final = _schema(
         "message": _STR,
         "target_xi1": _vec(3, f"quadrotor 1 target of this phase, {_VEC3_ENU}"),
         "target_xi2": _vec(3, f"quadrotor 2 target of this phase, {_VEC3_ENU}"),
+        "reference": {
+            "type": "object",
+            "description": "transport phase: the reference flown (kind, description, start "
+            "formation, geofence, duration_s, parameters, report of its peaks, holds), enough "
+            "to plan it again",
+            "properties": {
+                "kind": _STR,
+                "description": _STR,
+                "start": _vec(6, f"the formation it was planned from, {_VEC3_ENU}"),
+                "duration_s": _num("its end time, s"),
+                "parameters": {"type": "object"},
+            },
+            "required": ["kind", "start"],
+        },
         "details": {"type": "object"},
     },
     ["event"],
@@ -395,7 +421,8 @@ CATALOGUE: Final[tuple[ChannelSpec, ...]] = (
         CONTROL_OUTPUT_TOPIC,
         CONTROL_OUTPUT_SCHEMA,
         "control",
-        "controller output at each tick: u, errors, G_t, Phi_hat, omega_hat, setpoints, saturation",
+        "controller output at each tick: u, errors, G_t, Phi_hat, omega_hat, setpoints, "
+        "saturation; antiswing: mode, degraded, theta_ref, lead",
     ),
     ChannelSpec(
         CONTROL_TIMING_TOPIC,

@@ -34,7 +34,12 @@ from groundstation.core.model import DualLiftModel, ModelParams
 from groundstation.core.references import ReferenceError, ReferenceSpec, plan_reference
 from groundstation.core.setpoint import SetpointLimits, ThrustModel
 from groundstation.errors import ControllerError, MissionError, ModelSingularityError
-from groundstation.missions.reference import ReferenceSettings, envelope_for, read_reference
+from groundstation.missions.reference import (
+    ReferenceSettings,
+    envelope_for,
+    read_reference,
+    spec_for,
+)
 from twinlift.tables import REQUIRED, Table, dump_toml, parse_toml, read_toml, suggest
 
 __all__ = [
@@ -251,13 +256,15 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
         vt.done()
     sp.done()
     reference = read_reference(top.table("reference"), source)
-    if reference.spec.kind != "step":
+    # (smooth or shaped with [[target.waypoints]] is refused here: they would skip them)
+    spec = spec_for(reference.spec, None, target.waypoints, source)
+    if spec.kind != "step":
         # Plan the mission's own reference once: a file whose reference breaks a limit is
         # refused here, before anything flies (mission_reference plans it for a flight).
         envelope = envelope_for(reference, params, limits, (models[0], models[1]))
         try:
             plan_reference(
-                reference.spec,
+                spec,
                 DualLiftModel(params),
                 np.concatenate([start.xi1, start.xi2]),
                 np.concatenate([target.xi1, target.xi2]),

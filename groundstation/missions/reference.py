@@ -29,11 +29,20 @@
 from the start (the mission's, or where the vehicles are) and checks it against the
 envelope; the mission loader plans its own kind once, so a reference that breaks a limit
 is refused with the mission, naming the key and the time or waypoint.
+
+The older ``[[target.waypoints]]`` (formations without times, which the flight app flies
+as holds, each until reached) keep working: with ``kind = "step"`` the flight app flies
+them as before (the offline simulator goes straight to the target, as it always did);
+``kind = "waypoints"`` passes through them (as the limits allow) when
+``[[reference.waypoints]]`` gives none; ``smooth`` and ``shaped`` go straight to the target,
+so a mission with ``[[target.waypoints]]`` is refused for them rather than skipping its
+waypoints.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -58,7 +67,13 @@ from twinlift.tables import Table
 if TYPE_CHECKING:
     from groundstation.missions.mission import Mission
 
-__all__ = ["ReferenceSettings", "mission_envelope", "mission_reference", "read_reference"]
+__all__ = [
+    "ReferenceSettings",
+    "mission_envelope",
+    "mission_reference",
+    "mission_spec",
+    "read_reference",
+]
 
 
 @dataclass(frozen=True)
@@ -169,6 +184,51 @@ def mission_envelope(
     )
 
 
+def mission_spec(mission: Mission, kind: str | None = None) -> ReferenceSpec:
+    """The ``[reference]`` spec of ``mission`` for ``kind``, with ``[[target.waypoints]]``.
+
+    Raises
+    ------
+    MissionError
+        For ``smooth`` or ``shaped`` on a mission with ``[[target.waypoints]]`` (they would
+        skip them: module docstring).
+    """
+    return spec_for(mission.reference.spec, kind, mission.target.waypoints, mission.source)
+
+
+def spec_for(
+    spec: ReferenceSpec,
+    kind: str | None,
+    target_waypoints: Sequence[tuple[ArrayLike, ArrayLike]],
+    source: str | None,
+) -> ReferenceSpec:
+    """``spec`` for ``kind`` (``None``: its own) on a mission with ``target_waypoints``."""
+    name = spec.kind if kind is None else kind
+    if not target_waypoints:
+        return spec
+    if name == "waypoints" and not spec.waypoints:
+        points = []
+        for a, b in target_waypoints:
+            p1 = np.asarray(a, dtype=float).reshape(3)
+            p2 = np.asarray(b, dtype=float).reshape(3)
+            points.append(
+                Waypoint(
+                    (float(p1[0]), float(p1[1]), float(p1[2])),
+                    (float(p2[0]), float(p2[1]), float(p2[2])),
+                )
+            )
+        return replace(spec, waypoints=tuple(points))
+    if name in ("smooth", "shaped"):
+        raise MissionError(
+            "target.waypoints",
+            f"reference {name!r} goes straight to the target and would skip the "
+            f"{len(target_waypoints)} waypoint(s): fly them with reference kind 'waypoints' "
+            "(through them) or 'step' (a hold at each, the paper's way)",
+            source,
+        )
+    return spec
+
+
 def mission_reference(
     mission: Mission,
     kind: str | None = None,
@@ -199,9 +259,10 @@ def mission_reference(
     )
     target = np.concatenate([mission.target.xi1, mission.target.xi2])
     key = "reference.kind" if kind is None else "reference"
+    spec = mission_spec(mission, kind)
     try:
         return plan_reference(
-            mission.reference.spec,
+            spec,
             DualLiftModel(mission.system),
             s0,
             target,

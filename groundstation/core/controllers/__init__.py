@@ -4,6 +4,8 @@
 the mission says the controller believes (``[system]``), its gains
 (``[control]``) and its target. Any object with those three attributes will do
 (:class:`ControllerInputs`): the core does not depend on how missions are read.
+:func:`controller_names` reads the command lines' ``--controller`` lists
+(``pid,antiswing``; ``both`` is the paper's two, ``all`` every controller).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from groundstation.errors import ControllerError
 
 __all__ = [
     "CONTROLLERS",
+    "GROUPS",
     "AdaptiveController",
     "AdaptiveGains",
     "AntiSwingController",
@@ -39,6 +42,7 @@ __all__ = [
     "PidGains",
     "ReferenceFollower",
     "SystemState",
+    "controller_names",
     "make_controller",
 ]
 
@@ -130,3 +134,29 @@ def make_controller(name: str, mission: ControllerInputs) -> Controller:
             f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}"
         ) from None
     return factory(mission)
+
+
+#: ``--controller`` shorthands: the paper's two, and every controller.
+GROUPS: dict[str, tuple[str, ...]] = {"both": ("adaptive", "pid"), "all": tuple(CONTROLLERS)}
+
+
+def controller_names(value: str) -> list[str]:
+    """``adaptive``, ``pid,antiswing``, ``both`` (adaptive and pid), ``all``: the names, in order.
+
+    Raises
+    ------
+    ControllerError
+        For an unknown name or an empty list.
+    """
+    names: list[str] = []
+    for part in value.split(","):
+        part = part.strip()
+        for name in GROUPS.get(part, (part,)):
+            if name not in CONTROLLERS:
+                known = ", ".join([*CONTROLLERS, *GROUPS])
+                raise ControllerError(f"unknown controller {name!r} (choose from {known})")
+            if name not in names:
+                names.append(name)
+    if not names:
+        raise ControllerError("no controller given")
+    return names

@@ -36,7 +36,12 @@ Designed from the model (:mod:`groundstation.core.linear`, :mod:`.lqr`)::
 passes through, every ``schedule_step_s`` of reference time (at most 11), precomputed
 when the reference is set and interpolated per tick; formations of the same shape share
 one design (the model is invariant to translation; a cache keeps them across
-controllers). No Riccati equation is solved in a tick.
+controllers). No Riccati equation is solved in a tick. A design costs 0.05-0.3 s (and
+holds the interpreter's lock for tens of ms), so a formation whose shape is within
+:data:`HOLD_REDESIGN_M` of the shape of the last design made keeps that design: a held
+target moved about (takeoff, ramps, measured positions) designs nothing, nor does a move
+that keeps the formation's shape. A flight app prepares a fresh controller for a new
+reference off its control loop and swaps it in.
 
 Where the model breaks down, :meth:`AntiSwingController.step` never raises: a
 non-finite input, a configuration near a singularity of the model, a swing beyond the
@@ -82,6 +87,9 @@ Vec = NDArray[np.float64]
 _E3 = np.array([0.0, 0.0, 1.0])
 #: Most gain designs one reference schedules (each is a Riccati solve when set).
 MAX_SCHEDULE = 11
+#: A formation whose shape (xi2 - xi1) is within this (m, per axis) of the shape the last
+#: design was made for keeps that design (the gains change by 2 % at most over it).
+HOLD_REDESIGN_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -240,6 +248,10 @@ class AntiSwingController(ReferenceFollower):
     name: str = "antiswing"
     _schedule_t: list[float] = field(init=False, repr=False, default_factory=list)
     _schedule_K: list[NDArray[np.float64]] = field(init=False, repr=False, default_factory=list)
+    #: the last design made (or kept): the shape it was made for, and its gains
+    _last_design: tuple[Vec, NDArray[np.float64]] | None = field(
+        init=False, repr=False, default=None
+    )
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 10.0 <= self.rate_hz <= 1000.0):
@@ -289,14 +301,21 @@ class AntiSwingController(ReferenceFollower):
         ts: list[float] = []
         Ks: list[NDArray[np.float64]] = []
         failures = []
+        last = self._last_design
         for t in times:
-            try:
-                g = design_for(self.params, self.settings, self.rate_hz, ref.sample(t).xi_d)
-            except Exception as exc:  # noqa: BLE001 - a singular formation on the way
-                failures.append(f"t = {t:.2f} s: {exc}")
-                continue
+            xi = ref.sample(t).xi_d
+            shape = xi[3:] - xi[:3]
+            if last is not None and float(np.abs(shape - last[0]).max()) <= HOLD_REDESIGN_M:
+                K = last[1]  # close enough to the design in use: keep it (module docstring)
+            else:
+                try:
+                    K = design_for(self.params, self.settings, self.rate_hz, xi).K
+                except Exception as exc:  # noqa: BLE001 - a singular formation on the way
+                    failures.append(f"t = {t:.2f} s: {exc}")
+                    continue
+                last = (shape, K)
             ts.append(t)
-            Ks.append(g.K)
+            Ks.append(K)
         if not Ks:
             raise ControllerError(
                 "antiswing: no formation of the reference admits a design: " + "; ".join(failures)
@@ -304,11 +323,15 @@ class AntiSwingController(ReferenceFollower):
         self._schedule_t = ts
         self._schedule_K = Ks
         self._constant_K = all(K is Ks[0] for K in Ks)
-        end_xi = ref.sample(end).xi_d
+        self._last_design = last
+        self._hold_load = self._load_at(ref.sample(end).xi_d)
+
+    def _load_at(self, xi: Vec) -> Vec:
+        """The cable load holding the formation ``xi`` (the safe law's last resort)."""
         try:
-            self._hold_load = self.model.cable_load(np.concatenate([end_xi, [0.0]]))
+            return self.model.cable_load(np.concatenate([xi, [0.0]]))
         except Exception:  # noqa: BLE001 - a reference ending singular: the weight shares
-            self._hold_load = self._weight_share.copy()
+            return self._weight_share.copy()
 
     def gains_at(self, t: float) -> NDArray[np.float64]:
         """The scheduled gain matrix (6 x (26 + 6 D)) at reference time ``t``."""

@@ -1,0 +1,158 @@
+"""The transport's reference: planned and checked before arming, and again where it starts.
+
+:class:`TransportPlan` plans the mission's ``[reference]`` (or the kind ``--reference``
+names) with :func:`groundstation.missions.mission_reference`, checked against the limits
+(tilt, thrust, taut cables, reachable formations, speed, acceleration, swing) and the
+flight's ``[limits]`` geofence:
+
+* in preflight, from the mission's ``[start]``: a reference that breaks a limit is
+  refused before anything is armed (:class:`~groundstation.errors.MissionError`, naming
+  the time or the waypoint);
+* at the transport's start, from the formation the vehicles are measured at, so the
+  reference starts exactly where they are (:meth:`TransportPlan.prepare`, run off the
+  control loop: planning and the controller's gain designs take up to a few seconds),
+  with a fresh controller already following it, which the loop swaps in.
+
+What was flown goes into the log (:meth:`TransportPlan.describe`: kind, parameters,
+start, geofence, peaks), so ``groundstation replay`` can plan the same reference again
+and re-run a controller through it.
+
+Under ``kind = "step"`` the older ``[[target.waypoints]]`` are flown as holds, each until
+reached (:attr:`TransportPlan.holds`); the other kinds fly the planned reference alone.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from groundstation.core.controllers import Controller, make_controller
+from groundstation.core.references import Hold, PlannedReference
+from groundstation.flight.config import FlightConfig
+from groundstation.missions import Mission, mission_reference
+from groundstation.missions.reference import mission_spec
+
+__all__ = ["PreparedTransport", "TransportPlan"]
+
+Vec = NDArray[np.float64]
+Corner = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PreparedTransport:
+    """The transport's reference, and a fresh controller already set to follow it."""
+
+    reference: PlannedReference
+    controller: Controller | None
+
+
+@dataclass(frozen=True)
+class TransportPlan:
+    """How one flight plans its transport (module docstring).
+
+    Attributes
+    ----------
+    mission
+        The mission (its ``[reference]``, ``[start]``, ``[target]``).
+    kind
+        The reference kind to fly; ``None``: the mission's ``reference.kind``.
+    geofence
+        ``(min, max)`` corners (ENU, m) of the flight's ``[limits]``, or ``None``.
+    controller
+        The controller that will fly it: :meth:`prepare` builds a fresh one set to the
+        reference (its designs made off the loop).
+    """
+
+    mission: Mission
+    kind: str | None = None
+    geofence: tuple[Corner, Corner] | None = None
+    controller: str | None = None
+
+    @classmethod
+    def for_flight(
+        cls,
+        mission: Mission,
+        config: FlightConfig,
+        kind: str | None = None,
+        controller: str | None = None,
+    ) -> TransportPlan:
+        """The plan of a flight of ``mission`` with the flight tables ``config``."""
+        lim = config.limits
+        lo, hi = lim.geofence_min, lim.geofence_max
+        fence = (
+            (float(lo[0]), float(lo[1]), float(lo[2])),
+            (float(hi[0]), float(hi[1]), float(hi[2])),
+        )
+        return cls(mission, kind, fence, controller)
+
+    @property
+    def kind_name(self) -> str:
+        """The kind flown (the mission's unless overridden)."""
+        return self.mission.reference.spec.kind if self.kind is None else self.kind
+
+    @property
+    def holds(self) -> tuple[tuple[Vec, Vec], ...]:
+        """The ``[[target.waypoints]]`` flown as holds before the target (``step`` only)."""
+        return self.mission.target.waypoints if self.kind_name == "step" else ()
+
+    def plan(self, start: ArrayLike | None = None) -> PlannedReference:
+        """The checked reference from ``start`` (6; ``None``: the mission's start formation).
+
+        Raises
+        ------
+        MissionError
+            When it cannot be planned or breaks a limit (naming the time or waypoint).
+        """
+        return mission_reference(self.mission, self.kind, start=start, geofence=self.geofence)
+
+    def prepare(self, start: ArrayLike) -> PreparedTransport:
+        """:meth:`plan` from ``start``, and a fresh controller set to follow it.
+
+        Slow (planning, and a Riccati solve per formation for ``antiswing``): call it in a
+        worker thread. Under ``step`` the holds the sequencer will give that controller
+        are designed too (on a copy, which lands them in the shared cache).
+        """
+        planned = self.plan(start)
+        if self.controller is None:
+            return PreparedTransport(planned, None)
+        fresh = make_controller(self.controller, self.mission)
+        fresh.set_reference(planned)
+        if self.holds:  # the sequencer flies them, then holds the target
+            spare = copy.deepcopy(fresh)
+            for xi1, xi2 in self.holds:
+                spare.set_reference(Hold(xi1, xi2))
+            spare.set_reference(Hold(self.mission.target.xi1, self.mission.target.xi2))
+        return PreparedTransport(planned, fresh)
+
+    def describe(self, planned: PlannedReference, start: ArrayLike) -> dict[str, Any]:
+        """What the log keeps of a planned reference: enough to plan it again exactly."""
+        spec = mission_spec(self.mission, self.kind)
+        report = planned.report
+        return {
+            "kind": planned.kind,
+            "description": planned.description,
+            "start": _floats(start),
+            "geofence": None if self.geofence is None else [list(c) for c in self.geofence],
+            "duration_s": planned.end_time,
+            "parameters": _plain(dataclasses.asdict(spec)),
+            "report": None if report is None else dataclasses.asdict(report),
+            "holds": [[_floats(a), _floats(b)] for a, b in self.holds],
+        }
+
+
+def _floats(x: ArrayLike) -> list[float]:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return [_plain(v) for v in value]
+    return value
