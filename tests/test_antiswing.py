@@ -267,3 +267,32 @@ def test_a_far_target_is_approached_at_a_bounded_pull():
     far = controller().step(0.0, state(XI1 - [3.0, 0.0, 0.0], XI2 - [3.0, 0.0, 0.0]))
     np.testing.assert_allclose(far.thrust_vectors, near.thrust_vectors, atol=1e-9)
     assert np.linalg.norm(far.internals["e"][:3]) == pytest.approx(0.3)
+
+
+def test_a_formation_within_2_cm_of_the_design_keeps_it_and_further_designs_anew():
+    """A held target moved about (ramps, measured positions) costs no Riccati solve."""
+    from groundstation.core.controllers.antiswing import HOLD_REDESIGN_M, _gains_for_shape
+
+    c = controller()
+    K0 = c.gains_at(0.0)
+    # the whole formation moved (same shape), and its shape changed by less than 2 cm
+    c.set_target(XI1 + [0.5, -0.3, 0.2], XI2 + [0.5, -0.3, 0.2])
+    assert c.gains_at(0.0) is K0
+    c.set_target(XI1, XI2 + [0.0, 0.015, -0.015])
+    assert c.gains_at(0.0) is K0
+    # a move that keeps the shape schedules the same design all along
+    c.set_reference(point_to_point(np.r_[XI1, XI2], np.r_[XI1, XI2] + 1.0, 4.0))
+    assert all(K is K0 for K in c._schedule_K)
+    misses = _gains_for_shape.cache_info().misses
+    c.set_target(XI1, XI2 + [0.0, 2.0 * HOLD_REDESIGN_M, 0.0])
+    K1 = c.gains_at(0.0)
+    assert K1 is not K0 and _gains_for_shape.cache_info().misses == misses + 1
+    np.testing.assert_array_equal(
+        K1, design_for(P, SETTINGS, 100.0, np.r_[XI1, XI2 + [0, 0.04, 0]]).K
+    )
+    # the same sequence of references gives the same gains: deterministic, replayable
+    d = controller()
+    d.set_target(XI1 + [0.5, -0.3, 0.2], XI2 + [0.5, -0.3, 0.2])
+    d.set_target(XI1, XI2 + [0.0, 0.015, -0.015])
+    d.set_target(XI1, XI2 + [0.0, 2.0 * HOLD_REDESIGN_M, 0.0])
+    np.testing.assert_array_equal(d.gains_at(0.0), K1)

@@ -394,3 +394,29 @@ def test_controller_dt_after_missed_deadlines_is_counted_and_recorded():
     assert timing.missed == 7 and loop.stats.long_dt_ticks == 1
     msg = [m for t, m in records if t == "/control/timing"][-1]
     assert msg["controller_dt_s"] == pytest.approx(0.0805)
+
+
+def test_restart_hands_the_loop_to_a_fresh_controller_already_following_its_reference():
+    from groundstation.core.references import Hold
+
+    now = time.monotonic()
+    loop, _v, records = _loop(now)
+    old = loop.controller
+    loop.step(_timing(now))
+    fresh = HoverController()
+    ref = Hold([2, 0, 2], [2, 1.5, 2])
+    fresh.set_reference(ref)
+    calls = []
+    fresh.set_reference = calls.append  # the loop must not set it again (designs are slow)
+    t0 = loop.restart(now + 0.01, controller=fresh, reference=ref)
+    assert t0 == now + 0.01 and loop.controller is fresh and loop.reference is ref
+    assert calls == [] and old.seen  # the old one is left as it was, not reset
+    np.testing.assert_allclose(loop.target[0], [2, 0, 2])
+    loop.step(_timing(now + 0.02))
+    assert [round(t, 9) for t, _ in fresh.seen] == [0.01]  # controller time restarts at 0
+    assert records[-3][1]["xi1_d"].tolist() == [2.0, 0.0, 2.0]
+    with pytest.raises(ValueError, match="needs the reference"):
+        loop.restart(controller=HoverController())
+    # Without a controller: the loop's own is reset and given the reference.
+    loop.restart(reference=Hold([3, 0, 2], [3, 1.5, 2]))
+    assert loop.controller is fresh and fresh.seen == [] and calls[-1].end_time == 0.0

@@ -608,3 +608,152 @@ def test_a_fresh_report_lists_every_check_not_run():
     report = PreflightReport()
     assert [c.status for c in report.checks] == [CheckStatus.NOT_RUN] * len(report.checks)
     assert not report.passed and report.flown_models() is None
+
+
+# ------------------------------------------------------------------- the transport's reference
+
+
+def _transport_flight(*, settle=(0.0, 0.0, 0.0), geofence_min=(-10.0, -10.0, -0.5), **kw):
+    """A hover flight over fakes whose vehicles settle ``settle`` off every target."""
+    from groundstation.flight.config import LimitsConfig
+    from groundstation.flight.transport import TransportPlan
+
+    pre, seq, fake, state, events, vehicles, start = _flight(on_ground=False)
+    limits = LimitsConfig(geofence_min=geofence_min)
+    config = dataclasses.replace(seq.config, limits=limits)
+    plan = TransportPlan.for_flight(seq.mission, config, **kw)
+    seq = PhaseSequencer(
+        seq.mission, config, vehicles, events, state, lambda _r: fake, transport=plan
+    )
+    pre = Preflight(
+        seq.mission, config.flight, vehicles, FakeSwing(), events, lambda: None, transport=plan
+    )
+    original = fake.set_target
+
+    def settle_off(xi1, xi2):
+        original(xi1, xi2)
+        for v in vehicles:
+            v.position = v.position + np.asarray(settle)
+
+    fake.set_target = settle_off
+    return pre, seq, fake, state, events, vehicles, start
+
+
+def test_transport_flies_the_reference_planned_from_where_the_vehicles_are():
+    settle = (0.03, -0.02, 0.01)  # within flight.waypoint_tolerance_m of the start
+    pre, seq, fake, state, events, _v, (x1, x2) = _transport_flight(
+        settle=settle, kind="smooth", controller="antiswing"
+    )
+    asyncio.run(asyncio.wait_for(_fly(pre, seq), 30))
+    assert "transport" in state.phases
+    # Preflight planned it from the mission's start and says what it measured.
+    check = pre.report.check("reference")
+    assert check.status is CheckStatus.PASSED and check.measured["kind"] == "smooth"
+    assert check.measured["duration_s"] > 3.0
+    # At the transport: a fresh controller following the reference planned from the
+    # measured formation (not the mission's start), handed over with it at controller time 0.
+    (ref, _phase), *_ = fake.references
+    assert ref.kind == "smooth"
+    measured = np.concatenate([x1, x2]) + np.tile(settle, 2)
+    np.testing.assert_allclose(ref.sample(0.0).xi_d, measured, atol=1e-12)
+    np.testing.assert_allclose(ref.sample(ref.end_time).xi_d[:3], seq.mission.target.xi1)
+    fresh = fake.controllers[-1]
+    assert fresh is not None and fresh.name == "antiswing" and fresh.reference is ref
+    logged = next(e for e in events.of("phase") if e["phase"] == "transport")["reference"]
+    assert logged["kind"] == "smooth" and logged["start"] == pytest.approx(list(measured))
+    assert logged["description"] == ref.description and logged["duration_s"] == ref.end_time
+    assert logged["parameters"]["max_swing_deg"] == 3.0
+    assert logged["geofence"] == [[-10.0, -10.0, -0.5], [10.0, 10.0, 10.0]]
+
+
+def test_a_reference_that_breaks_a_limit_is_refused_before_arming():
+    # The target is 1.8 m up: a geofence whose maximum is below it refuses any reference.
+    from groundstation.flight.config import LimitsConfig
+
+    pre, seq, *_rest, vehicles, _s = _transport_flight(kind="smooth")
+    limits = LimitsConfig(geofence_max=(10.0, 10.0, 1.7))
+    plan = dataclasses.replace(pre.transport, geofence=(limits.geofence_min, limits.geofence_max))
+    pre.transport = plan
+    with pytest.raises(PreflightError, match="above the geofence maximum") as err:
+        asyncio.run(pre.run())
+    assert err.value.report.failure.key == "reference"
+    assert "reference" in err.value.report.failure.message
+    assert not any(v.status.armed for v in vehicles)
+
+
+def test_a_reference_that_cannot_start_where_the_vehicles_are_ends_the_flight():
+    # The mission's start is on the geofence's edge (x1 = -1.0): preflight's plan passes,
+    # but the vehicles settle 5 cm outside it, so the transport's plan is refused.
+    from groundstation.flight.sequencer import StopFlight
+
+    pre, seq, fake, state, events, vehicles, _s = _transport_flight(
+        settle=(-0.05, 0.0, 0.0), geofence_min=(-1.0, -10.0, -0.5), kind="smooth"
+    )
+
+    async def main():
+        with pytest.raises(StopFlight) as stop:
+            await _fly(pre, seq)
+        await seq.end_safely(stop.value)
+        return stop.value
+
+    stop = asyncio.run(asyncio.wait_for(main(), 30))
+    assert pre.report.check("reference").status is CheckStatus.PASSED
+    assert stop.kind == "abort" and stop.action == "land"
+    assert stop.reason.startswith("reference: ") and "below the geofence minimum" in stop.reason
+    assert "transport" not in state.phases and state.phases[-1] == "abort"
+    assert fake.references == [] and fake.restarts == 0
+
+
+def test_step_flies_the_older_target_waypoints_as_holds():
+    pre, seq, fake, state, events, _v, _s = _transport_flight()
+    m = seq.mission
+    wp = (np.asarray(m.start.xi1) + [0.5, 0, 0.1], np.asarray(m.start.xi2) + [0.5, 0, 0.1])
+    mission = dataclasses.replace(m, target=dataclasses.replace(m.target, waypoints=(wp,)))
+    seq.mission = pre.mission = mission
+    seq.transport = pre.transport = dataclasses.replace(seq.transport, mission=mission)
+    asyncio.run(asyncio.wait_for(_fly(pre, seq), 30))
+    transport = [(a, b) for _, a, b, ph in fake.targets if ph == "transport"]
+    np.testing.assert_allclose(transport[0][0], wp[0])
+    np.testing.assert_allclose(transport[-1][0], m.target.xi1)
+    assert [e["message"] for e in events.of("waypoint")] == ["waypoint 1"]
+    assert fake.references[0][0].kind == "step"
+
+
+def test_runner_log_of_an_antiswing_flight_reruns_exactly(tmp_path, capsys):
+    """The re-run plans the logged reference again and reproduces every thrust vector."""
+    from groundstation.flightlog.replay import logged_reference, rerun_controller
+
+    m = dataclasses.replace(_mission(on_ground=False), duration_s=1.0)
+    vehicles = _vehicles(m, on_ground=False, offset=(0.02, -0.01, 0.0))
+    runner = MissionRunner(
+        m,
+        "antiswing",
+        reference="smooth",
+        config=_config(),
+        log_dir=tmp_path,
+        view=False,
+        links=_fake_links(vehicles, FakeSwing()),
+    )
+    result = asyncio.run(asyncio.wait_for(runner.run(), 60))
+    assert result.ok, result.reason
+    assert result.reference == "smooth"
+    log = read_log(result.log_path)
+    assert log.info["reference"] == "smooth" and log.info["controller"] == "antiswing"
+    ref = logged_reference(log)
+    assert ref is not None and ref["start"] == pytest.approx(
+        list(np.concatenate([vehicles[0].position, vehicles[1].position]))
+    )
+    outputs = log.topic("/control/output").messages
+    transport = [o for o in outputs if o["mode"] == "lqr"]
+    assert len(transport) == len(outputs) > 50
+    assert all(o["degraded"] == "" and len(o["lead"]) == 6 for o in outputs)
+    # The transport asks for a swing: the reference accelerates from t = 0.
+    assert any(abs(o["theta_ref"]) > 1e-4 for o in outputs)
+    r = rerun_controller(log)
+    assert r.controller == "antiswing" and r.ticks == len(outputs)
+    assert r.max_abs_difference_n == 0.0
+    from groundstation.cli import main
+
+    assert main(["replay", str(result.log_path), "--rerun"]) == 0
+    out = capsys.readouterr().out
+    assert f"re-run through antiswing: {len(outputs)} ticks, outputs identical" in out

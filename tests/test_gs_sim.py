@@ -153,3 +153,39 @@ def test_view_renders_phase_errors_swing_and_health():
     buf = io.StringIO()
     LiveView(lambda: s, stream=buf).draw()
     assert buf.getvalue().count("\n") == 1 and "transport" in buf.getvalue()
+
+
+def test_sim_and_fly_take_controller_lists_and_a_reference(tmp_path, capsys):
+    from groundstation.cli import build_parser, main
+
+    def parse(*argv):
+        return build_parser(list(argv)).parse_args(list(argv))
+
+    assert parse("sim", "indoor", "--controller", "all").controller == [
+        "adaptive",
+        "pid",
+        "antiswing",
+    ]
+    assert parse("sim", "indoor", "--controller", "both").controller == ["adaptive", "pid"]
+    args = parse("sim", "indoor", "--controller", "pid,antiswing", "--reference", "shaped")
+    assert args.controller == ["pid", "antiswing"] and args.reference == "shaped"
+    assert parse("sim", "indoor").reference is None  # the mission's
+    fly = parse("fly", "indoor", "--controller", "antiswing", "--reference", "smooth")
+    assert (fly.controller, fly.reference) == ("antiswing", "smooth")
+    for argv in (
+        ("sim", "indoor", "--controller", "pid,lqr"),
+        ("sim", "indoor", "--reference", "zigzag"),
+        ("fly", "indoor", "--controller", "all"),
+    ):
+        with pytest.raises(SystemExit):
+            parse(*argv)
+    # A reference that cannot fly is refused before any process starts (exit 2).
+    raw = load_mission("indoor").raw
+    raw = {**raw, "limits": {"geofence_max": [10.0, 10.0, 1.7]}}
+    path = tmp_path / "low.toml"
+    path.write_text(dump_toml(raw))
+    capsys.readouterr()
+    for command in ("sim", "fly"):
+        assert main([command, str(path), "--reference", "smooth", "--no-view"]) == 2
+        err = capsys.readouterr().err
+        assert f"groundstation {command}: " in err and "above the geofence maximum" in err

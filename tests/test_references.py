@@ -299,3 +299,26 @@ def test_mission_reference_overrides_the_kind_and_the_start():
     np.testing.assert_allclose(moved.sample(0.0).xi_d, START + np.r_[0.1, 0, 0, 0.1, 0, 0])
     with pytest.raises(MissionError, match="geofence"):
         mission_reference(MISSION, "smooth", geofence=((-9, -9, -1), (0.5, 9, 9)))
+
+
+def test_the_older_target_waypoints_keep_working_and_are_never_skipped():
+    """step flies them as holds (flight app); waypoints passes through them; smooth refuses."""
+    tg = dict(MISSION.table("target"))
+    mid = {"xi1": [0.0, -0.5, 1.7], "xi2": [0.4, 0.8, 1.7]}
+    m = MISSION.with_tables(target={**tg, "waypoints": [mid]})
+    assert len(m.target.waypoints) == 1
+    through = mission_reference(m, "waypoints")
+    assert [name for _, name in through.marks] == ["waypoint 0", "the target"]
+    t_mid = through.marks[0][0]
+    np.testing.assert_allclose(through.sample(t_mid).xi_d, mid["xi1"] + mid["xi2"], atol=1e-9)
+    assert mission_reference(m, "step").kind == "step"  # the flight app's holds
+    for kind in ("smooth", "shaped"):
+        with pytest.raises(MissionError, match="would skip the 1 waypoint") as exc:
+            mission_reference(m, kind)
+        assert exc.value.key == "target.waypoints"
+    # ... and a mission file asking for it is refused when it loads
+    with pytest.raises(MissionError, match="would skip"):
+        m.with_tables(reference={"kind": "smooth"})
+    # [[reference.waypoints]] win over the target's
+    own = m.with_tables(reference={"kind": "waypoints", "waypoints": [{**mid, "t_s": 3.0}]})
+    assert mission_reference(own).marks[0][0] == pytest.approx(3.0)

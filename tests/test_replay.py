@@ -338,3 +338,25 @@ def test_console_entry_point_runs_replay(flight):
     assert done.returncode == 0, done.stderr
     theta_max = json.loads(done.stdout)["measured"]["theta_max_deg"]
     assert theta_max == pytest.approx(10.0 * math.exp(-0.003 / TAU), rel=1e-9)
+
+
+def test_transport_metrics_from_a_log_match_the_known_signals(flight, capsys):
+    path, _ = flight
+    result = flight_tables(path)
+    m, t = result.metrics["measured"], result.metrics["truth"]
+    # Off target by OFF1/OFF2 (> 5 cm) all along: never arrives.
+    assert m.arrival_s is None and t.arrival_s is None
+    # |theta| >= 5 deg until TAU ln 2 (measured, 10 deg at 0) and TAU ln 12/5 (truth, 12 deg).
+    assert m.time_above_5_deg_s == pytest.approx(TAU * math.log(2), abs=0.02)
+    assert t.time_above_5_deg_s == pytest.approx(TAU * math.log(12 / 5), abs=0.02)
+    # Tracking along the reference (/control/input's xi_d: the targets here).
+    assert m.rms_tracking_m == pytest.approx((np.linalg.norm(OFF1), np.linalg.norm(OFF2)))
+    assert t.rms_tracking_m == pytest.approx(
+        (np.linalg.norm(TRUTH_OFF1), np.linalg.norm(TRUTH_OFF2))
+    )
+    assert m.peak_thrust == pytest.approx(0.5)
+    assert math.isnan(m.min_tension_n)  # no cable tensions in this log's truth
+    assert cli_main(["replay", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["metrics"]["measured"]["arrival_s"] is None
+    assert doc["metrics"]["truth"]["time_above_5_deg_s"] == pytest.approx(t.time_above_5_deg_s)

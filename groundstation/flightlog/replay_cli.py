@@ -42,6 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also list every channel's messages and rate against its expected rate",
     )
+    parser.add_argument(
+        "--rerun",
+        action="store_true",
+        help="also feed the logged controller inputs through a fresh controller (the logged "
+        "one, with the logged references) and report how far its outputs are from the log's",
+    )
 
 
 def _describe(result: ReplayResult) -> str:
@@ -107,12 +113,29 @@ def run(args: argparse.Namespace) -> int:
         print(_describe(r))
         if args.rates:
             print(_rates_text(r.log))
+        if getattr(args, "rerun", False):
+            print(_rerun_text(r.log))
         for src, table in r.tables.items():
             rows[f"{r.label} ({src})"] = table
     if rows:
         print()
         print(format_table(rows))
     return status
+
+
+def _rerun_text(log: FlightLog) -> str:
+    from groundstation.errors import TwinLiftError
+    from groundstation.flightlog.replay import rerun_controller
+
+    try:
+        rr = rerun_controller(log)
+    except TwinLiftError as exc:
+        return f"  re-run: not possible: {exc}"
+    same = "identical" if rr.max_abs_difference_n == 0.0 else "DIFFERENT"
+    return (
+        f"  re-run through {rr.controller}: {rr.ticks} ticks, outputs {same} "
+        f"(max |du| {rr.max_abs_difference_n:.3g} N)"
+    )
 
 
 def _json_safe(obj: Any) -> Any:
