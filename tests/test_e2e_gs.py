@@ -576,3 +576,101 @@ def test_logged_flight_replays_through_a_fresh_controller(paper_flights, control
     assert r.controller == controller
     assert r.ticks > 0.9 * PAPER_DURATION_S * 100
     assert r.max_abs_difference_n == 0.0
+
+
+# =============================================================================== anti-swing
+
+#: Transport time of the anti-swing flight: it arrives within 5 s, then holds.
+ANTISWING_DURATION_S = 10.0
+
+
+@pytest.fixture(scope="module")
+def antiswing_flight(tmp_path_factory):
+    """``groundstation sim indoor --controller antiswing --reference smooth`` (its best)."""
+    tmp = tmp_path_factory.mktemp("antiswing")
+    path = derived_mission(
+        tmp,
+        "indoor",
+        "indoor-antiswing-e2e",
+        mission={"duration_s": ANTISWING_DURATION_S},
+        flight={"hover_s": 0.0, "land": False},
+    )
+    started: list[GroundStation] = []
+    try:
+        gs = _sim(started, tmp, path, "--controller", "antiswing", "--reference", "smooth")
+        rc = gs.finish(150)
+        doc = gs.json()
+        assert rc == (0 if doc["outcome"] == "completed" else 1), gs.tail()
+        yield {"mission": path, "doc": doc, "gs": gs}
+    finally:
+        for p in started:
+            p.kill()
+
+
+def test_antiswing_on_the_emulated_stack_meets_the_swing_and_arrival_margins(antiswing_flight):
+    """Issue 15's goal, emulated: measured max |theta_s| <= 3.5 deg, arrival <= 5 s, <= 1 cm."""
+    doc = antiswing_flight["doc"]
+    assert doc["outcome"] == "completed", (doc["reason"], doc["loop"])
+    assert doc["controller"] == "antiswing" and doc["reference"] == "smooth"
+    assert doc["phases"] == ["preflight", "arm", "offboard", "transport", "hover", "hold"]
+    measured, truth = doc["table_one"]["measured"], doc["table_one"]["truth"]
+    print("antiswing emulated:", measured, doc["metrics"])
+    assert measured["theta_max_deg"] <= 3.5, measured
+    # never above 5 deg: t_s is the first swing sample's time
+    assert measured["t_s"] < 0.05 and doc["metrics"]["measured"]["time_above_5_deg_s"] == 0.0
+    arrival = doc["metrics"]["measured"]["arrival_s"]
+    assert arrival is not None and arrival <= 5.0, doc["metrics"]
+    assert max(truth["final_error_m"]) <= 0.01, truth  # (a measured sample has 5 mm VIO noise)
+    # The swing it flies is planned: never the paper's 19 deg, and decays once arrived.
+    log = read_log(doc["log"])
+    t0, t1 = _transport(log)
+    out = [m for t, m in iter_messages(log, "/control/output") if t0 <= t < t1]
+    assert {m["mode"] for m in out} == {"lqr"} and all(m["degraded"] == "" for m in out)
+    peak_ref = max(abs(m["theta_ref"]) for m in out)
+    assert math.degrees(peak_ref) == pytest.approx(3.0, abs=0.05)  # reference.max_swing_deg
+
+
+def test_antiswing_flight_replays_through_a_fresh_controller(antiswing_flight):
+    """The re-run plans the logged reference again: the logged thrust vectors, exactly."""
+    from groundstation.flightlog.replay import logged_reference, rerun_controller
+
+    doc = antiswing_flight["doc"]
+    ref = logged_reference(read_log(doc["log"]))
+    assert ref is not None and ref["kind"] == "smooth" and len(ref["start"]) == 6
+    r = rerun_controller(doc["log"])
+    assert r.controller == "antiswing" and r.ticks > 0.9 * ANTISWING_DURATION_S * 100
+    assert r.max_abs_difference_n == 0.0
+
+
+def test_offline_simulate_agrees_with_the_emulated_antiswing_flight(antiswing_flight, tmp_path):
+    """Offline and emulated anti-swing flights of the same mission and reference agree.
+
+    The emulated one adds the VIO's 20 ms latency and noise, the MAVLink/MQTT path and
+    the swing sensor; the swing the reference plans (3 deg) dominates both, so: peak
+    |theta_s| within 1 deg, arrival within 0.5 s, final errors under 1 cm.
+    """
+    out = subprocess.run(
+        [
+            str(VENV_BIN / "groundstation"),
+            "simulate",
+            str(antiswing_flight["mission"]),
+            "--controller",
+            "antiswing",
+            "--reference",
+            "smooth",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    off = json.loads(out.stdout)
+    doc = antiswing_flight["doc"]
+    sim, metrics = doc["table_one"]["truth"], doc["metrics"]["truth"]
+    label = (sim, metrics, off)
+    assert abs(sim["theta_max_deg"] - off["theta_max_deg"]) < 1.0, label
+    assert metrics["arrival_s"] is not None and off["arrival_s"] is not None, label
+    assert abs(metrics["arrival_s"] - off["arrival_s"]) < 0.5, label
+    assert max(sim["final_error_m"]) < 0.01 and max(off["final_error_m"]) < 0.01, label
