@@ -95,6 +95,8 @@ def fly_emulated(
         mission={**mission.table("mission"), "duration_s": duration}, flight=flight
     )
     result = asyncio.run(fly(m, controller, reference=kind, log_dir=logs, view=False))
+    if "operator stop" in result.reason:  # Ctrl-C ends the flight safely, then the bench
+        raise KeyboardInterrupt(result.reason)
     if result.log_path is None or "transport" not in result.phases:
         nan = float("nan")
         return Emulated(
@@ -264,20 +266,21 @@ def robustness(duration: float, seed: int, emulated: str | None = None) -> None:
 
 
 def latency(duration: float, logs: str) -> None:
-    """antiswing + smooth, indoor, emulated, with the design's dead time varied."""
-    print(f"\n== antiswing delay_s against the emulated link (indoor, smooth, {duration:g} s) ==")
+    """antiswing, emulated, with the design's dead time varied: a move and a swinging start."""
+    print(f"\n== antiswing delay_s against the emulated link ({duration:g} s) ==")
     print(EHEADER, flush=True)
-    base = load_mission("indoor")
-    control = base.table("control")
-    for delay in (0.03, 0.04, 0.05, 0.06, 0.07):
-        anti = dict(control.get("antiswing", {}), delay_s=[delay, 0.0])
-        m = base.with_tables(control={**control, "antiswing": anti})
-        print(
-            erow(
-                f"delay_s = {delay:.2f} s", fly_emulated(m, "antiswing", "smooth", duration, logs)
-            ),
-            flush=True,
-        )
+    indoor = load_mission("indoor")
+    start = dict(indoor.table("start"))
+    hover = indoor.with_tables(
+        start={**start, "theta_s_deg": 20.0}, target={"xi1": start["xi1"], "xi2": start["xi2"]}
+    )
+    for label, base, kind in (("indoor smooth", indoor, "smooth"), ("hover 20°", hover, "step")):
+        control = base.table("control")
+        for delay in (0.03, 0.04, 0.05, 0.06, 0.07):
+            anti = dict(control.get("antiswing", {}), delay_s=[delay, 0.0])
+            m = base.with_tables(control={**control, "antiswing": anti})
+            e = fly_emulated(m, "antiswing", kind, duration, logs)
+            print(erow(f"{label}, delay_s = {delay:.2f} s", e), flush=True)
 
 
 def main() -> None:
