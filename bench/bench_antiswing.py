@@ -83,20 +83,46 @@ class Emulated:
     control_start: tuple[float, float | None] | None = None
 
 
+#: Outcomes that say the machine stalled the emulated stack, not how the controller flew.
+STALLS = ("policy: stale telemetry", "policy: stale swing sensor")
+
+
 def fly_emulated(
     mission: Mission, controller: str, kind: str, duration: float, logs: str
 ) -> Emulated:
-    """Fly ``mission`` on a fresh emulated stack; its figures from the log."""
+    """Fly ``mission`` on a fresh emulated stack; its figures from the log.
+
+    A flight the machine stalled (a stale input under load, a stack that did not start: the
+    swing sensor's calibration refused in gusts) is flown once more, and the row says so.
+    """
     from groundstation.flightlog.replay import flight_tables
+    from sim_bridge.stack import SimError
     from sim_bridge.stack import fly_emulated as fly
+    from twinlift.procs import ChildProcessError
 
     flight = dict(mission.table("flight"), hover_s=0.0, land=False)
     m = mission.with_tables(
         mission={**mission.table("mission"), "duration_s": duration}, flight=flight
     )
-    result = asyncio.run(fly(m, controller, reference=kind, log_dir=logs, view=False))
-    if "operator stop" in result.reason:  # Ctrl-C ends the flight safely, then the bench
-        raise KeyboardInterrupt(result.reason)
+    retried = ""
+    for attempt in (1, 2):
+        try:
+            result = asyncio.run(fly(m, controller, reference=kind, log_dir=logs, view=False))
+        except (SimError, ChildProcessError) as e:
+            why = str(e).strip().splitlines()[-2:]
+            if attempt == 2:
+                nan = float("nan")
+                return Emulated(
+                    f"stack failed: {' '.join(why)}", nan, nan, nan, None, nan, nan, nan, None, nan
+                )
+            retried = f" (flown again: stack failed: {' '.join(why)})"
+            continue
+        if "operator stop" in result.reason:  # Ctrl-C ends the flight safely, then the bench
+            raise KeyboardInterrupt(result.reason)
+        if attempt == 1 and result.reason in STALLS:
+            retried = f" (flown again: {result.reason} at load {os.getloadavg()[0]:.1f})"
+            continue
+        break
     if result.log_path is None or "transport" not in result.phases:
         nan = float("nan")
         return Emulated(
@@ -116,7 +142,7 @@ def fly_emulated(
     # (the final error from truth: one measured sample carries the VIO's 5 mm noise per axis)
     table = r.tables.get("truth", r.tables["measured"])
     return Emulated(
-        outcome="ok" if result.ok else f"{result.outcome}: {result.reason}",
+        outcome=("ok" if result.ok else f"{result.outcome}: {result.reason}") + retried,
         theta_max=float(deg.max()),
         theta_max_truth=float(np.degrees(np.abs(truth.swing_angle)).max())
         if truth

@@ -37,6 +37,7 @@ _PUBLIC = {
     "TableOne": "groundstation.core.metrics",
     "Mission": "groundstation.missions",
     "load_mission": "groundstation.missions",
+    "mission_reference": "groundstation.missions",
     "GroundStationError": "groundstation.errors",
     "MissionError": "groundstation.errors",
     "ModelSingularityError": "groundstation.errors",
