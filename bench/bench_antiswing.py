@@ -79,12 +79,28 @@ class Emulated:
     tilt_deg: float
     below_5_from: float | None  #: measured swing stays below 5 deg from (s)
     theta_at_start: float  #: measured |theta_s| at the transport's start, deg
+    slip_ms: float = float("nan")  #: :func:`realtime_slip_ms`
     #: from when control starts (offboard): |theta_s| then (deg), below 5 deg from (s)
     control_start: tuple[float, float | None] | None = None
 
 
 #: Outcomes that say the machine stalled the emulated stack, not how the controller flew.
 STALLS = ("policy: stale telemetry", "policy: stale swing sensor")
+#: An emulator that slipped this far behind real time (ms) in a transport did not emulate it:
+#: its physics ran slow, so every vehicle seemed to react late (the machine was overloaded).
+MAX_SLIP_MS = 50.0
+
+
+def realtime_slip_ms(log, t0: int) -> float:
+    """How far the emulator's clock slipped against real time during the transport (ms).
+
+    The spread of (log time - the truth's simulation time): a few ms of message latency
+    when the physics keeps real time.
+    """
+    from groundstation.flightlog.reader import iter_messages
+
+    d = [(t - t0) * 1e-9 - m["t_sim_s"] for t, m in iter_messages(log, "/truth") if t >= t0]
+    return 1000.0 * (max(d) - min(d)) if d else float("nan")
 
 
 def fly_emulated(
@@ -109,6 +125,8 @@ def fly_emulated(
         try:
             result = asyncio.run(fly(m, controller, reference=kind, log_dir=logs, view=False))
         except (SimError, ChildProcessError) as e:
+            if "operator stop" in str(e):
+                raise KeyboardInterrupt(str(e)) from None
             why = str(e).strip().splitlines()[-2:]
             if attempt == 2:
                 nan = float("nan")
@@ -122,6 +140,15 @@ def fly_emulated(
         if attempt == 1 and result.reason in STALLS:
             retried = f" (flown again: {result.reason} at load {os.getloadavg()[0]:.1f})"
             continue
+        if attempt == 1 and result.log_path is not None and "transport" in result.phases:
+            r = flight_tables(result.log_path)
+            slip = realtime_slip_ms(r.log, r.t0_ns)
+            if slip > MAX_SLIP_MS:
+                retried = (
+                    f" (flown again: the emulator slipped {slip:.0f} ms behind real time at "
+                    f"load {os.getloadavg()[0]:.1f})"
+                )
+                continue
         break
     if result.log_path is None or "transport" not in result.phases:
         nan = float("nan")
@@ -155,6 +182,7 @@ def fly_emulated(
         below_5_from=below,
         theta_at_start=float(deg[0]),
         control_start=_from_offboard(r.log, r.t_end_ns) if mission.start.theta_s_deg else None,
+        slip_ms=realtime_slip_ms(r.log, r.t0_ns),
     )
 
 
@@ -195,6 +223,10 @@ def erow(label: str, e: Emulated) -> str:
         f"{arrival:>7s} {e.final_m:7.3f} {e.min_tension_n:7.2f} {e.tilt_deg:6.1f}  {e.outcome}"
         f"   {below} (|θs| {e.theta_at_start:.1f}° at t = 0)"
     )
+    if e.slip_ms > MAX_SLIP_MS:
+        text += f"; INVALID: the emulator slipped {e.slip_ms:.0f} ms behind real time"
+    elif e.slip_ms == e.slip_ms:
+        text += f"; slip {e.slip_ms:.0f} ms"
     if e.control_start is not None:
         th, b = e.control_start
         since = "never" if b is None else f"{b:.2f} s"

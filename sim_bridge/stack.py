@@ -56,6 +56,9 @@ __all__ = [
 IMU_PTY_RE = re.compile(r"sim-bridge: imu pty (\S+)")
 SIM_READY = "sim-bridge: ready"
 ROUTER_READY_RE = re.compile(r"onboard: ready fc=(\S+):(\d+)")
+#: ``swing-sensor calibrate``'s exit code when the cargo was not still, and how often to try.
+EXIT_NOT_STILL = 3
+CALIBRATION_ATTEMPTS = 3
 
 
 class SimError(SimBridgeError):
@@ -193,34 +196,48 @@ class EmulatedStack:
         return self
 
     def _calibrate(self, sensor_cfg: Path, emu: ChildProcess) -> None:
-        """``swing-sensor calibrate`` on the emulated IMU, the cargo hanging at rest."""
+        """``swing-sensor calibrate`` on the emulated IMU, the cargo hanging at rest.
+
+        A calibration refused because the cargo was not still (a gust, the vehicles still
+        settling: exit 3) is tried again, up to :data:`CALIBRATION_ATTEMPTS` times.
+        """
         assert self.imu_pty is not None
-        cal = ChildProcess(
-            "swing-sensor calibrate",
-            [
-                *console_command("swing-sensor"),
-                "calibrate",
-                "--port",
-                self.imu_pty,
-                "--duration",
-                f"{self.calibrate_s:g}",
-                "--output",
-                str(sensor_cfg),
-            ],
-        ).start()
-        try:
-            rc = cal.proc.wait(self.start_timeout_s) if cal.proc else None
-        except subprocess.TimeoutExpired:
-            rc = None
-        finally:
-            cal.stop()
-        if rc != 0:
-            emu_state = (
-                f"sim-bridge exited with {emu.returncode}:\n{emu.tail()}"
-                if emu.returncode is not None
-                else "sim-bridge still runs"
+        for attempt in range(1, CALIBRATION_ATTEMPTS + 1):
+            cal = ChildProcess(
+                "swing-sensor calibrate",
+                [
+                    *console_command("swing-sensor"),
+                    "calibrate",
+                    "--port",
+                    self.imu_pty,
+                    "--duration",
+                    f"{self.calibrate_s:g}",
+                    "--output",
+                    str(sensor_cfg),
+                ],
+            ).start()
+            try:
+                rc = cal.proc.wait(self.start_timeout_s) if cal.proc else None
+            except subprocess.TimeoutExpired:
+                rc = None
+            finally:
+                cal.stop()
+            if rc == 0:
+                return
+            if rc != EXIT_NOT_STILL or attempt == CALIBRATION_ATTEMPTS:
+                break
+            print(
+                f"groundstation sim: swing-sensor calibrate refused (attempt {attempt}): "
+                f"{cal.tail(1).strip()}; again",
+                file=sys.stderr,
+                flush=True,
             )
-            raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
+        emu_state = (
+            f"sim-bridge exited with {emu.returncode}:\n{emu.tail()}"
+            if emu.returncode is not None
+            else "sim-bridge still runs"
+        )
+        raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
 
     def _write_known_calibration(self, sensor_cfg: Path) -> None:
         """The zero offset the emulator's ``[emulator.imu]`` mounting and bias imply."""
