@@ -656,6 +656,9 @@ def test_transport_flies_the_reference_planned_from_where_the_vehicles_are():
     assert ref.kind == "smooth"
     measured = np.concatenate([x1, x2]) + np.tile(settle, 2)
     np.testing.assert_allclose(ref.sample(0.0).xi_d, measured, atol=1e-12)
+    # ... and held there while it was planned
+    _, a, b, phase = fake.targets[-1]
+    assert phase == "offboard" and np.concatenate([a, b]) == pytest.approx(measured)
     np.testing.assert_allclose(ref.sample(ref.end_time).xi_d[:3], seq.mission.target.xi1)
     fresh = fake.controllers[-1]
     assert fresh is not None and fresh.name == "antiswing" and fresh.reference is ref

@@ -11,7 +11,7 @@ vehicles are to the start formation at ``flight.climb_speed_mps``) ->
 
 The transport's reference (:mod:`~groundstation.flight.transport`) is planned again at
 the transport's start from the measured formation, in a worker thread while the loop
-holds the start; one that cannot be planned there ends the flight (``policy.abort_action``)
+holds the vehicles there; one that cannot be planned there ends the flight (``policy.abort_action``)
 before the transport starts. The controller's time restarts at 0 with it. Under
 ``step`` the older ``[[target.waypoints]]`` are flown as holds, each until reached.
 
@@ -394,6 +394,9 @@ class PhaseSequencer:
         """Transport (time zero of Table I, a fresh controller as offline), then hover."""
         m, fl = self.mission, self.config.flight
         start = np.concatenate([_position(v) for v in self.vehicles])
+        # Held where they are while the reference is planned from there (up to a few
+        # seconds): at the transport's start they are where it begins, not where they drifted.
+        loop.set_target(start[:3], start[3:])
         prepared = await self._plan_transport(start)
         planned = self.reference = prepared.reference
         # Nothing awaits from here to the phase event: the next tick flies the reference at
