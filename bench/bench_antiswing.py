@@ -18,8 +18,13 @@ swing the sensor measured (truth in brackets), arrival from the measured signals
 ``--only latency``: antiswing's ``delay_s`` against the emulated link (VIO 20 ms, router,
 MAVSDK). About 25 s per flight.
 
+Emulated flights that the machine stalled (a stale input, a vehicle's failsafe, the
+emulator slipping behind real time) are flown once more and marked; the windy robustness
+cases write the swing sensor's zero from the emulated IMU's mounting (a cargo in 1-3 m/s of
+wind never hangs still for the calibration).
+
 Run: .venv/bin/python bench/bench_antiswing.py [--emulated] [--duration 20] [--seed 1]
-     [--only ablation|robustness|latency]
+     [--only ablation|robustness|latency] [--cases SUBSTRING]
 """
 
 from __future__ import annotations
@@ -84,8 +89,9 @@ class Emulated:
     control_start: tuple[float, float | None] | None = None
 
 
-#: Outcomes that say the machine stalled the emulated stack, not how the controller flew.
-STALLS = ("policy: stale telemetry", "policy: stale swing sensor")
+#: Outcomes that say the machine stalled the emulated stack, not how the controller flew (a
+#: vehicle leaves OFFBOARD on its own when its setpoints stall: the router's watchdog).
+STALLS = ("policy: stale telemetry", "policy: stale swing sensor", "left OFFBOARD")
 #: An emulator that slipped this far behind real time (ms) in a transport did not emulate it:
 #: its physics ran slow, so every vehicle seemed to react late (the machine was overloaded).
 MAX_SLIP_MS = 50.0
@@ -104,7 +110,13 @@ def realtime_slip_ms(log, t0: int) -> float:
 
 
 def fly_emulated(
-    mission: Mission, controller: str, kind: str, duration: float, logs: str
+    mission: Mission,
+    controller: str,
+    kind: str,
+    duration: float,
+    logs: str,
+    *,
+    known_zero: bool = False,
 ) -> Emulated:
     """Fly ``mission`` on a fresh emulated stack; its figures from the log.
 
@@ -123,7 +135,16 @@ def fly_emulated(
     retried = ""
     for attempt in (1, 2):
         try:
-            result = asyncio.run(fly(m, controller, reference=kind, log_dir=logs, view=False))
+            result = asyncio.run(
+                fly(
+                    m,
+                    controller,
+                    reference=kind,
+                    log_dir=logs,
+                    view=False,
+                    known_zero=known_zero,
+                )
+            )
         except (SimError, ChildProcessError) as e:
             if "operator stop" in str(e):
                 raise KeyboardInterrupt(str(e)) from None
@@ -137,7 +158,7 @@ def fly_emulated(
             continue
         if "operator stop" in result.reason:  # Ctrl-C ends the flight safely, then the bench
             raise KeyboardInterrupt(result.reason)
-        if attempt == 1 and result.reason in STALLS:
+        if attempt == 1 and any(w in result.reason for w in STALLS):
             retried = f" (flown again: {result.reason} at load {os.getloadavg()[0]:.1f})"
             continue
         if attempt == 1 and result.log_path is not None and "transport" in result.phases:
@@ -153,7 +174,16 @@ def fly_emulated(
     if result.log_path is None or "transport" not in result.phases:
         nan = float("nan")
         return Emulated(
-            f"{result.outcome}: {result.reason}", nan, nan, nan, None, nan, nan, nan, None, nan
+            f"{result.outcome}: {result.reason}{retried}",
+            nan,
+            nan,
+            nan,
+            None,
+            nan,
+            nan,
+            nan,
+            None,
+            nan,
         )
     r = flight_tables(result.log_path)
     meas, truth = r.series["measured"], r.series.get("truth")
@@ -240,7 +270,9 @@ EHEADER = (
 )
 
 
-def ablation(duration: float, seed: int, emulated: str | None = None) -> None:
+def ablation(
+    duration: float, seed: int, emulated: str | None = None, cases: str | None = None
+) -> None:
     for name in ("indoor", "outdoor"):
         mission = load_mission(name)
         where = "emulated stack" if emulated else f"seed {seed}"
@@ -251,6 +283,8 @@ def ablation(duration: float, seed: int, emulated: str | None = None) -> None:
         for kind in REFERENCES:
             for ctrl in CONTROLLERS:
                 label = f"{name} {ctrl} + {kind}"
+                if cases is not None and cases not in label:
+                    continue
                 if emulated:
                     print(
                         erow(label, fly_emulated(mission, ctrl, kind, duration, emulated)),
@@ -307,14 +341,21 @@ def below(r: SimulationResult, deg: float) -> float | None:
     return None if above[-1] + 1 >= r.t.size else float(r.t[above[-1] + 1])
 
 
-def robustness(duration: float, seed: int, emulated: str | None = None) -> None:
+def robustness(
+    duration: float, seed: int, emulated: str | None = None, cases: str | None = None
+) -> None:
     where = "emulated stack" if emulated else f"seed {seed}"
     print(f"\n== robustness ({duration:g} s, {where}) ==")
     print(EHEADER if emulated else HEADER + "   below 5° from", flush=True)
     for label, mission, kind in robustness_cases():
         for ctrl in CONTROLLERS:
+            if cases is not None and cases not in f"{label}: {ctrl}":
+                continue
             if emulated:
-                e = fly_emulated(mission, ctrl, kind, duration, emulated)
+                # Steady wind keeps the cargo from hanging still for the swing sensor's
+                # calibration: the emulated IMU's known zero instead.
+                windy = "wind" in label
+                e = fly_emulated(mission, ctrl, kind, duration, emulated, known_zero=windy)
                 print(erow(f"{label}: {ctrl}", e), flush=True)
                 continue
             r = simulate(mission, ctrl, duration, seed, reference=kind)
@@ -348,6 +389,9 @@ def main() -> None:
     parser.add_argument("--only", choices=("ablation", "robustness", "latency"), default=None)
     parser.add_argument("--emulated", action="store_true", help="on the emulated stack")
     parser.add_argument("--log-dir", default=None, help="keep the emulated flights' logs here")
+    parser.add_argument(
+        "--cases", default=None, help="only the rows whose label contains this (e.g. 'wind 3')"
+    )
     args = parser.parse_args()
     load0 = os.getloadavg()
     wall0 = time.perf_counter()
@@ -362,9 +406,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-antiswing-") as tmp:
         logs = (args.log_dir or tmp) if args.emulated else None
         if args.only in (None, "ablation"):
-            ablation(args.duration, args.seed, logs)
+            ablation(args.duration, args.seed, logs, args.cases)
         if args.only in (None, "robustness"):
-            robustness(args.duration, args.seed, logs)
+            robustness(args.duration, args.seed, logs, args.cases)
         if args.only == "latency" and logs is not None:
             latency(args.duration, logs)
     load1 = os.getloadavg()

@@ -91,6 +91,10 @@ class EmulatedStack:
         (for QGroundControl, MAVProxy or a test observer).
     calibrate_s
         Averaging time of the swing sensor's calibration (cargo at rest).
+    known_zero
+        Write the swing sensor's zero the emulated IMU's mounting implies instead of
+        calibrating (also done for a mission that starts swinging): for runs whose wind
+        moves the cargo too much to calibrate (benchmarks).
     """
 
     def __init__(
@@ -102,12 +106,14 @@ class EmulatedStack:
         mirror_base_port: int | None = None,
         calibrate_s: float = 1.0,
         start_timeout_s: float = 30.0,
+        known_zero: bool = False,
     ) -> None:
         self.mission = mission
         self.workdir = Path(workdir)
         self.routers = routers and _have_module("onboard.router")
         self.mirror_base_port = mirror_base_port
         self.calibrate_s = calibrate_s
+        self.known_zero = known_zero
         self.start_timeout_s = start_timeout_s
         self.children: list[ChildProcess] = []
         self.broker: Broker | None = None
@@ -173,7 +179,7 @@ class EmulatedStack:
         emu.wait_line(SIM_READY, self.start_timeout_s)
         sensor_cfg = self.workdir / "swing-sensor.toml"
         start = self.mission.start
-        if start.theta_s_deg and not start.on_ground:
+        if self.known_zero or (start.theta_s_deg and not start.on_ground):
             # The cargo starts swinging (start.theta_s_deg): no still moment to calibrate in.
             # The emulated IMU's zero is known from its mounting: write that calibration.
             self._write_known_calibration(sensor_cfg)
@@ -254,10 +260,14 @@ class EmulatedStack:
         offset = math.radians(imu.mounting_offset_deg + imu.bias_deg)
         now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         write_calibration(sensor_cfg, Calibration(offset_rad=offset, date=now))
+        why = (
+            f"the cargo starts swinging ({self.mission.start.theta_s_deg:g} deg)"
+            if self.mission.start.theta_s_deg
+            else "asked not to calibrate"
+        )
         print(
-            f"groundstation sim: the cargo starts swinging ({self.mission.start.theta_s_deg:g} "
-            f"deg): swing sensor zero from the emulated IMU's mounting ({math.degrees(offset):g} "
-            "deg), not calibrated",
+            f"groundstation sim: {why}: swing sensor zero from the emulated IMU's mounting "
+            f"({math.degrees(offset):g} deg), not calibrated",
             file=sys.stderr,
             flush=True,
         )
@@ -326,10 +336,12 @@ async def fly_emulated(
     mirror_base_port: int | None = None,
     on_runner: Callable[[MissionRunner, EmulatedStack], None] | None = None,
     realtime_priority: int | None = None,
+    known_zero: bool = False,
 ) -> FlightResult:
     """Start the stack, fly ``mission`` with ``controller``, tear down; returns the FlightResult.
 
-    ``reference``: the transport's reference kind (``None``: the mission's).
+    ``reference``: the transport's reference kind (``None``: the mission's); ``known_zero``:
+    see :class:`EmulatedStack`.
     ``on_runner(runner, stack)`` is called once the runner exists (benchmarks, tests).
     """
     from groundstation.flight.config import FlightConfig
@@ -351,7 +363,11 @@ async def fly_emulated(
             loop.add_signal_handler(sig, on_signal, sig)
         try:
             stack = EmulatedStack(
-                mission, Path(tmp), routers=routers, mirror_base_port=mirror_base_port
+                mission,
+                Path(tmp),
+                routers=routers,
+                mirror_base_port=mirror_base_port,
+                known_zero=known_zero,
             )
             try:
                 # Starting blocks (it waits for ready lines): a worker thread keeps signals served.
