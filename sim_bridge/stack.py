@@ -1,7 +1,8 @@
 """``groundstation sim``: fly a mission on the emulated stack, as separate processes.
 
-For each flight (one per controller; ``--controller both`` flies two in
-sequence on fresh stacks) the supervisor starts, on loopback and free ports:
+For each flight (one per controller; ``--controller pid,antiswing``, ``both`` (adaptive,
+pid) or ``all`` fly them in sequence on fresh stacks, each with the same reference: the
+mission's, or ``--reference NAME``) the supervisor starts, on loopback and free ports:
 
 1. the MQTT broker (mosquitto if installed, else the embedded amqtt;
    ``swing_sensor.broker``);
@@ -36,12 +37,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge.errors import SimBridgeError
-from twinlift.errors import TwinLiftError
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
     from groundstation.flight.runner import FlightResult, MissionRunner
     from groundstation.missions import Mission
     from swing_sensor.broker import Broker
@@ -56,6 +56,9 @@ __all__ = [
 IMU_PTY_RE = re.compile(r"sim-bridge: imu pty (\S+)")
 SIM_READY = "sim-bridge: ready"
 ROUTER_READY_RE = re.compile(r"onboard: ready fc=(\S+):(\d+)")
+#: ``swing-sensor calibrate``'s exit code when the cargo was not still, and how often to try.
+EXIT_NOT_STILL = 3
+CALIBRATION_ATTEMPTS = 3
 
 
 class SimError(SimBridgeError):
@@ -88,6 +91,10 @@ class EmulatedStack:
         (for QGroundControl, MAVProxy or a test observer).
     calibrate_s
         Averaging time of the swing sensor's calibration (cargo at rest).
+    known_zero
+        Write the swing sensor's zero the emulated IMU's mounting implies instead of
+        calibrating (also done for a mission that starts swinging): for runs whose wind
+        moves the cargo too much to calibrate (benchmarks).
     """
 
     def __init__(
@@ -99,12 +106,14 @@ class EmulatedStack:
         mirror_base_port: int | None = None,
         calibrate_s: float = 1.0,
         start_timeout_s: float = 30.0,
+        known_zero: bool = False,
     ) -> None:
         self.mission = mission
         self.workdir = Path(workdir)
         self.routers = routers and _have_module("onboard.router")
         self.mirror_base_port = mirror_base_port
         self.calibrate_s = calibrate_s
+        self.known_zero = known_zero
         self.start_timeout_s = start_timeout_s
         self.children: list[ChildProcess] = []
         self.broker: Broker | None = None
@@ -172,32 +181,13 @@ class EmulatedStack:
         self.imu_pty = emu.wait_line(IMU_PTY_RE, self.start_timeout_s).group(1)
         emu.wait_line(SIM_READY, self.start_timeout_s)
         sensor_cfg = self.workdir / "swing-sensor.toml"
-        cal = ChildProcess(
-            "swing-sensor calibrate",
-            [
-                *console_command("swing-sensor"),
-                "calibrate",
-                "--port",
-                self.imu_pty,
-                "--duration",
-                f"{self.calibrate_s:g}",
-                "--output",
-                str(sensor_cfg),
-            ],
-        ).start()
-        try:
-            rc = cal.proc.wait(self.start_timeout_s) if cal.proc else None
-        except subprocess.TimeoutExpired:
-            rc = None
-        finally:
-            cal.stop()
-        if rc != 0:
-            emu_state = (
-                f"sim-bridge exited with {emu.returncode}:\n{emu.tail()}"
-                if emu.returncode is not None
-                else "sim-bridge still runs"
-            )
-            raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
+        start = self.mission.start
+        if self.known_zero or (start.theta_s_deg and not start.on_ground):
+            # The cargo starts swinging (start.theta_s_deg): no still moment to calibrate in.
+            # The emulated IMU's zero is known from its mounting: write that calibration.
+            self._write_known_calibration(sensor_cfg)
+        else:
+            self._calibrate(sensor_cfg, emu)
         self._spawn(
             "swing-sensor",
             [
@@ -213,6 +203,77 @@ class EmulatedStack:
             essential=False,
         )
         return self
+
+    def _calibrate(self, sensor_cfg: Path, emu: ChildProcess) -> None:
+        """``swing-sensor calibrate`` on the emulated IMU, the cargo hanging at rest.
+
+        A calibration refused because the cargo was not still (a gust, the vehicles still
+        settling: exit 3) is tried again, up to :data:`CALIBRATION_ATTEMPTS` times.
+        """
+        assert self.imu_pty is not None
+        for attempt in range(1, CALIBRATION_ATTEMPTS + 1):
+            cal = ChildProcess(
+                "swing-sensor calibrate",
+                [
+                    *console_command("swing-sensor"),
+                    "calibrate",
+                    "--port",
+                    self.imu_pty,
+                    "--duration",
+                    f"{self.calibrate_s:g}",
+                    "--output",
+                    str(sensor_cfg),
+                ],
+            ).start()
+            try:
+                rc = cal.proc.wait(self.start_timeout_s) if cal.proc else None
+            except subprocess.TimeoutExpired:
+                rc = None
+            finally:
+                cal.stop()
+            if rc == 0:
+                return
+            if rc != EXIT_NOT_STILL or attempt == CALIBRATION_ATTEMPTS:
+                break
+            print(
+                f"groundstation sim: swing-sensor calibrate refused (attempt {attempt}): "
+                f"{cal.tail(1).strip()}; again",
+                file=sys.stderr,
+                flush=True,
+            )
+        emu_state = (
+            f"sim-bridge exited with {emu.returncode}:\n{emu.tail()}"
+            if emu.returncode is not None
+            else "sim-bridge still runs"
+        )
+        raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
+
+    def _write_known_calibration(self, sensor_cfg: Path) -> None:
+        """The zero offset the emulator's ``[emulator.imu]`` mounting and bias imply."""
+        import datetime
+        import math
+
+        from sim_bridge.config import EmulatorConfig
+        from swing_sensor.calibration import Calibration
+        from swing_sensor.config import write_calibration
+
+        imu = EmulatorConfig.from_dict(
+            self.mission.raw.get("emulator"), source=self.mission.source
+        ).imu
+        offset = math.radians(imu.mounting_offset_deg + imu.bias_deg)
+        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        write_calibration(sensor_cfg, Calibration(offset_rad=offset, date=now))
+        why = (
+            f"the cargo starts swinging ({self.mission.start.theta_s_deg:g} deg)"
+            if self.mission.start.theta_s_deg
+            else "asked not to calibrate"
+        )
+        print(
+            f"groundstation sim: {why}: swing sensor zero from the emulated IMU's mounting "
+            f"({math.degrees(offset):g} deg), not calibrated",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def dead(self) -> list[ChildProcess]:
         """Children that exited although nobody stopped them."""
@@ -271,15 +332,19 @@ async def fly_emulated(
     mission: Mission,
     controller: str,
     *,
+    reference: str | None = None,
     log_dir: str | Path,
     view: bool,
     routers: bool = True,
     mirror_base_port: int | None = None,
     on_runner: Callable[[MissionRunner, EmulatedStack], None] | None = None,
     realtime_priority: int | None = None,
+    known_zero: bool = False,
 ) -> FlightResult:
     """Start the stack, fly ``mission`` with ``controller``, tear down; returns the FlightResult.
 
+    ``reference``: the transport's reference kind (``None``: the mission's); ``known_zero``:
+    see :class:`EmulatedStack`.
     ``on_runner(runner, stack)`` is called once the runner exists (benchmarks, tests).
     """
     from groundstation.flight.config import FlightConfig
@@ -301,7 +366,11 @@ async def fly_emulated(
             loop.add_signal_handler(sig, on_signal, sig)
         try:
             stack = EmulatedStack(
-                mission, Path(tmp), routers=routers, mirror_base_port=mirror_base_port
+                mission,
+                Path(tmp),
+                routers=routers,
+                mirror_base_port=mirror_base_port,
+                known_zero=known_zero,
             )
             try:
                 # Starting blocks (it waits for ready lines): a worker thread keeps signals served.
@@ -320,6 +389,7 @@ async def fly_emulated(
                 runner = MissionRunner(
                     derived,
                     controller,
+                    reference=reference,
                     config=with_realtime(
                         FlightConfig.from_raw(derived.raw, derived.source), realtime_priority
                     ),
@@ -346,12 +416,31 @@ async def fly_emulated(
 # --------------------------------------------------------------------------- CLI
 
 
+def _controllers(value: str) -> list[str]:
+    from groundstation.core.controllers import controller_names
+    from groundstation.errors import ControllerError
+
+    try:
+        return controller_names(value)
+    except ControllerError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation sim``."""
-    from groundstation.flight.fly_cli import add_realtime_argument
+    from groundstation.core.controllers import CONTROLLERS
+    from groundstation.flight.fly_cli import add_realtime_argument, add_reference_argument
 
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
-    parser.add_argument("--controller", choices=("adaptive", "pid", "both"), default="adaptive")
+    parser.add_argument(
+        "--controller",
+        type=_controllers,
+        default=["adaptive"],
+        metavar="NAME[,NAME...]",
+        help=f"controllers to fly, one stack each, side by side: {', '.join(CONTROLLERS)}, "
+        "both (adaptive,pid) or all (default: adaptive)",
+    )
+    add_reference_argument(parser)
     parser.add_argument("--log-dir", default="logs", help="directory of the flight logs (MCAP)")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument(
@@ -369,26 +458,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation sim``."""
-    from groundstation.core.metrics import format_table
+    from groundstation.core.metrics import format_metrics, format_table
     from groundstation.errors import MissionError
     from groundstation.flight.config import FlightConfig, FlightConfigError
-    from groundstation.flight.fly_cli import print_result, result_doc, table_from_log, with_realtime
+    from groundstation.flight.fly_cli import (
+        FlightFigures,
+        check_reference,
+        print_result,
+        result_doc,
+        with_realtime,
+    )
     from groundstation.missions import load_mission
 
     try:
         mission = load_mission(args.mission)
-        with_realtime(FlightConfig.from_raw(mission.raw, mission.source), args.realtime_priority)
+        config = FlightConfig.from_raw(mission.raw, mission.source)
+        with_realtime(config, args.realtime_priority)
     except (MissionError, FlightConfigError) as e:
         print(f"groundstation sim: {e}", file=sys.stderr)
         return 2
-    controllers = ["adaptive", "pid"] if args.controller == "both" else [args.controller]
+    problem = check_reference(mission, config, args.reference, "sim")
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
+    controllers = args.controller if isinstance(args.controller, list) else [args.controller]
     results: list[FlightResult] = []
+    figures: list[FlightFigures] = []
     for name in controllers:
         try:
             result = asyncio.run(
                 fly_emulated(
                     mission,
                     name,
+                    reference=args.reference,
                     log_dir=args.log_dir,
                     view=not args.no_view,
                     routers=not args.no_routers,
@@ -401,7 +503,7 @@ def run(args: argparse.Namespace) -> int:
             return 1
         results.append(result)
         if not args.json:
-            print_result(result)
+            figures.append(print_result(result))
         if not result.ok and "operator stop" in result.reason:
             break
     if args.json:
@@ -409,12 +511,16 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(docs if len(docs) > 1 else docs[0], indent=2))
     elif len(results) > 1:
         rows: dict[str, TableOne] = {}
-        for r in results:
-            if r.log_path is not None:
-                with contextlib.suppress(TwinLiftError, OSError, KeyError, ValueError):
-                    for k, v in table_from_log(r.log_path).items():
-                        rows[f"{r.controller} ({k})"] = v
+        metrics: dict[str, FlightMetrics] = {}
+        for r, f in zip(results, figures, strict=True):
+            for k, v in f.tables.items():
+                rows[f"{r.controller} ({k})"] = v
+            for k, m in f.metrics.items():
+                metrics[f"{r.controller} ({k})"] = m
         if rows:
-            print("\nTable I, side by side:")
+            kinds = ", ".join(dict.fromkeys(r.reference for r in results))
+            print(f"\nTable I, side by side ({mission.name}, reference {kinds}):")
             print(format_table(rows))
+            print()
+            print(format_metrics(metrics))
     return 0 if all(r.ok for r in results) else 1
