@@ -5,7 +5,17 @@ world is what the vehicles, cables and cargo *are*. ``[world]`` maps onto
 :class:`~sim_bridge.physics.config.WorldConfig` (``vehicles`` and ``cables`` are lists
 of two tables), and whatever it leaves out defaults to the mission's ``[system]``
 (masses, cable lengths, g), so a plant equals its model unless a mission says
-otherwise. ``[sensors]`` is the offline simulator's measurement noise.
+otherwise. ``[sensors]`` is what the offline simulator's measurements add to the truth::
+
+    [sensors]
+    position_noise_m = 0.005          # 1 sigma, per axis, every tick
+    velocity_noise_mps = 0.01
+    swing_angle_noise_deg = 0.1
+    swing_rate_noise_dps = 0.5
+    position_bias_m = [0, 0, 0, 0, 0, 0]   # constant, vehicle 1 then vehicle 2 (ENU, m)
+    swing_angle_bias_deg = 0.0        # constant (IMU mounting or calibration error)
+    latency_s = 0.0                   # every measurement this old when the controller gets it
+    seed = 1
 """
 
 from __future__ import annotations
@@ -74,13 +84,18 @@ def make_world(mission: Mission, *, seed: int, on_ground: bool | None = None) ->
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """Measurement noise of the offline simulator (1-sigma, seeded)."""
+    """Measurement errors of the offline simulator: noise (1-sigma, seeded), bias, latency."""
 
     position_m: float = 0.0
     velocity_mps: float = 0.0
     swing_angle_deg: float = 0.0
     swing_rate_dps: float = 0.0
     seed: int = 0
+    #: constant position error, vehicle 1 (x, y, z) then vehicle 2 (m, ENU)
+    position_bias_m: tuple[float, ...] = (0.0,) * 6
+    swing_angle_bias_deg: float = 0.0
+    #: age of every measurement when the controller receives it (s)
+    latency_s: float = 0.0
 
 
 def sensor_noise(mission: Mission) -> SensorNoise:
@@ -92,6 +107,9 @@ def sensor_noise(mission: Mission) -> SensorNoise:
         swing_angle_deg=se.number("swing_angle_noise_deg", 0.0, lo=0.0, hi=10.0, hint=" deg"),
         swing_rate_dps=se.number("swing_rate_noise_dps", 0.0, lo=0.0, hi=100.0, hint=" deg/s"),
         seed=se.integer("seed", 0, lo=0, hi=2**31),
+        position_bias_m=se.vector("position_bias_m", 6, [0.0] * 6, lo=-1.0, hi=1.0, hint=" m"),
+        swing_angle_bias_deg=se.number("swing_angle_bias_deg", 0.0, lo=-10.0, hi=10.0, hint=" deg"),
+        latency_s=se.number("latency_s", 0.0, lo=0.0, hi=0.5, hint=" s"),
     )
     se.done()
     return noise

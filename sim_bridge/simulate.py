@@ -3,8 +3,8 @@
 One process, no I/O on the loop: the controller runs at the mission's control
 rate with a zero-order hold on its setpoints, the world at its physics rate
 (1 kHz by default) with both vehicles' inner loops. Measurements carry the
-mission's ``[sensors]`` noise (seeded). Prints the paper's Table I and the transport
-metrics beyond it (arrival, tracking along the reference, tensions, tilt, effort).
+mission's ``[sensors]`` errors (seeded noise, bias, latency). Prints the paper's Table I
+and the transport metrics beyond it (arrival, tracking along the reference, tensions, tilt, effort).
 
 The controller follows the mission's ``[reference]`` (``--reference NAME`` picks another
 kind), planned and checked against the limits before the flight (``[limits]``'s
@@ -40,8 +40,8 @@ from groundstation.core.references import KINDS, PlannedReference, Reference
 from groundstation.core.setpoint import formation_setpoints
 from groundstation.flight.config import FlightConfig, LimitsConfig
 from groundstation.missions import Mission, load_mission, mission_reference
-from sim_bridge.physics import World
-from sim_bridge.plant import make_world, sensor_noise
+from sim_bridge.physics import VehicleState, World
+from sim_bridge.plant import SensorNoise, make_world, sensor_noise
 from twinlift.errors import TwinLiftError
 
 __all__ = ["Outcome", "SimulationResult", "simulate", "start_swing"]
@@ -148,11 +148,15 @@ def simulate(
     seed: int | None = None,
     *,
     reference: Reference | str | None = None,
+    wall_limit_s: float | None = None,
 ) -> SimulationResult:
     """Fly ``mission`` with the named controller against the physics world.
 
     Parameters
     ----------
+    wall_limit_s
+        End the run, failed with the cause ``timeout: ...``, once it has taken this many
+        seconds of wall-clock time (``None``: no limit).
     reference
         What the controller follows: a reference, the name of a kind of the mission's
         ``[reference]`` (``step``, ``smooth``, ``shaped``, ``waypoints``), or ``None`` for
@@ -185,6 +189,7 @@ def simulate(
     rng = np.random.default_rng([noise.seed if seed is None else seed, 1])
 
     period = 1.0 / mission.control.rate_hz
+    sensors = _Sensors(noise, rng, period)
     n_ticks = int(round(duration / period)) + 1
     t_log = np.empty(n_ticks)
     xi_log = np.empty((n_ticks, 2, 3))
@@ -208,21 +213,12 @@ def simulate(
         try:
             v = world.vehicles
             theta, theta_rate = world.swing_angle()
-            pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
-            vel_noise = (
-                rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
-            )
-            th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
-            rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
-            state = SystemState.from_arrays(
-                np.asarray(v[0].position) + pos_noise[:3],
-                np.asarray(v[1].position) + pos_noise[3:],
-                np.asarray(v[0].velocity) + vel_noise[:3],
-                np.asarray(v[1].velocity) + vel_noise[3:],
-                theta + th_noise,
-                theta_rate + rate_noise,
-            )
+            state = sensors.measure(v[0], v[1], theta, theta_rate)
             failure = watch.check(t, world, theta)
+            late = wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s
+            if failure is None and late:
+                watch.fail(t, f"timeout: wall-clock limit of {wall_limit_s:g} s reached")
+                failure = watch.failure
             if failure is not None:
                 k_end = k
                 break
@@ -300,6 +296,55 @@ def simulate(
         outcome=watch.outcome(),
         modes=np.array(modes) if modes else None,
     )
+
+
+class _Sensors:
+    """What the controller is told at each tick: the truth, delayed, biased and noisy.
+
+    ``[sensors]`` (:class:`~sim_bridge.plant.SensorNoise`): every measurement is
+    ``latency_s`` old (interpolated between control ticks; the first tick's truth until
+    the record is that long), plus a constant bias, plus fresh noise each tick.
+    """
+
+    def __init__(self, noise: SensorNoise, rng: np.random.Generator, period: float) -> None:
+        self.noise = noise
+        self.rng = rng
+        lag = noise.latency_s / period
+        self.lag_ticks = int(math.floor(lag))
+        self.lag_frac = lag - self.lag_ticks
+        self.delayed = noise.latency_s > 0.0
+        self.history: list[np.ndarray] = []
+        self.bias = np.asarray(noise.position_bias_m, dtype=float)
+        self.swing_bias = math.radians(noise.swing_angle_bias_deg)
+
+    def measure(
+        self, v1: VehicleState, v2: VehicleState, theta: float, theta_rate: float
+    ) -> SystemState:
+        noise, rng = self.noise, self.rng
+        p1, p2 = np.asarray(v1.position), np.asarray(v2.position)
+        u1, u2 = np.asarray(v1.velocity), np.asarray(v2.velocity)
+        if self.delayed:
+            now = np.concatenate([p1, p2, u1, u2, [theta, theta_rate]])
+            self.history.append(now)
+            k = len(self.history) - 1
+            a = self.history[max(k - self.lag_ticks, 0)]
+            b = self.history[max(k - self.lag_ticks - 1, 0)]
+            old = a + self.lag_frac * (b - a)
+            p1, p2, u1, u2 = old[0:3], old[3:6], old[6:9], old[9:12]
+            theta, theta_rate = float(old[12]), float(old[13])
+        pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
+        vel_noise = rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
+        th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
+        rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
+        bias = self.bias
+        return SystemState.from_arrays(
+            p1 + bias[:3] + pos_noise[:3],
+            p2 + bias[3:] + pos_noise[3:],
+            u1 + vel_noise[:3],
+            u2 + vel_noise[3:],
+            theta + self.swing_bias + th_noise,
+            theta_rate + rate_noise,
+        )
 
 
 class _Watch:
