@@ -3,8 +3,8 @@
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this file only maps command names to modules, importing
 lazily so that ``groundstation simulate`` does not pay for MAVSDK or MQTT imports.
-It is the one place where a lower package names a higher one: ``simulate`` and
-``sim`` put controller and plant together, so they live in :mod:`sim_bridge`.
+It is the one place where a lower package names a higher one: ``simulate``, ``sim`` and
+``campaign`` put controller and plant together, so they live in :mod:`sim_bridge`.
 """
 
 from __future__ import annotations
@@ -17,6 +17,10 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("sim_bridge.simulate", "fly a mission offline against the physics world"),
     "sim": ("sim_bridge.stack", "fly a mission on the emulated stack (broker, emulator, sensor)"),
+    "campaign": (
+        "sim_bridge.campaign.cli",
+        "Monte Carlo campaign: every controller over many perturbed offline flights (Dask)",
+    ),
     "fly": (
         "groundstation.flight.fly_cli",
         "fly real or emulated vehicles at the mission's addresses",

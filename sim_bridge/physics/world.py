@@ -52,7 +52,13 @@ from sim_bridge.physics.swing import swing_angle_and_rate
 from sim_bridge.physics.vehicle import InnerLoop, check_gain
 from sim_bridge.physics.wind import WindModel
 
-__all__ = ["CargoState", "VehicleState", "World"]
+__all__ = ["CargoState", "VehicleState", "World", "engine_name"]
+
+
+def engine_name() -> str:
+    """The engine that steps new worlds: ``python``."""
+    return "python"
+
 
 _DEFAULT_START = ((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0))
 

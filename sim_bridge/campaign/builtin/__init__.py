@@ -1,0 +1,1 @@
+"""Campaigns shipped with TwinLift (``groundstation campaign robustness``)."""
