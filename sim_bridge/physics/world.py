@@ -31,7 +31,11 @@ the exact discretisation of the lag. Per step: inner loops, motors, rotation
 (:class:`.solver.ConstraintSolver`). Initial states: :mod:`.equilibrium`.
 
 Everything is scalar floats and :mod:`math` (numpy only at the API edges):
-at ``dt = 1 ms`` one step costs tens of microseconds.
+at ``dt = 1 ms`` one step costs tens of microseconds in Python. :meth:`World.advance`
+takes its steps in :mod:`.kernel`, the same arithmetic compiled with numba (a
+microsecond or two per step), when numba is installed and the world's configuration
+is one the kernel knows (:func:`.compiled.supported`); :meth:`World.step` and
+every other method are the Python objects, which hold the state between calls.
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sim_bridge.physics import equilibrium
+from sim_bridge.physics import equilibrium, kernel
+from sim_bridge.physics.compiled import CompiledSteps, supported
 from sim_bridge.physics.config import WorldConfig
 from sim_bridge.physics.errors import WorldDivergedError, WorldStateError
 from sim_bridge.physics.quadrotor import Quadrotor
@@ -52,12 +57,15 @@ from sim_bridge.physics.swing import swing_angle_and_rate
 from sim_bridge.physics.vehicle import InnerLoop, check_gain
 from sim_bridge.physics.wind import WindModel
 
-__all__ = ["CargoState", "VehicleState", "World", "engine_name"]
+__all__ = ["ENGINES", "CargoState", "VehicleState", "World", "engine_name"]
+
+#: How :meth:`World.advance` steps: ``auto`` (compiled if it can), ``compiled``, ``python``.
+ENGINES = ("auto", "compiled", "python")
 
 
 def engine_name() -> str:
-    """The engine that steps new worlds: ``python``."""
-    return "python"
+    """The engine :meth:`World.advance` uses by default here: ``compiled`` or ``python``."""
+    return "compiled" if kernel.available() else "python"
 
 
 _DEFAULT_START = ((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0))
@@ -72,12 +80,23 @@ class World:
         Every physical parameter; ``WorldConfig()`` gives the paper's vehicles.
     seed
         Seed of the wind gusts.
+    engine
+        How :meth:`advance` steps (:data:`ENGINES`): ``auto`` compiled where numba is
+        installed and the configuration allows it, else Python; ``compiled`` insists
+        (:class:`WorldStateError` if it cannot); ``python`` never compiles. The results
+        are the same (``tests/test_physics_compiled.py``).
     """
 
-    def __init__(self, config: WorldConfig | None = None, seed: int = 0) -> None:
+    def __init__(
+        self, config: WorldConfig | None = None, seed: int = 0, *, engine: str = "auto"
+    ) -> None:
         cfg = WorldConfig() if config is None else config
+        if engine not in ENGINES:
+            raise WorldStateError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         self.config = cfg
         self.seed = seed
+        self._engine = engine
+        self._compiled: CompiledSteps | None | bool = None  # None: not decided yet
         self._dt = cfg.dt
         self._g = cfg.g
         vs = cfg.vehicles
@@ -261,6 +280,8 @@ class World:
         self._check_index(i)
         v = check_gain(name, axis, value, f"set_inner_loop_gain({i}, {name!r}, {axis!r})")
         self._quads[i].inner_loop.set_gain(name, axis, v)
+        if isinstance(self._compiled, CompiledSteps):
+            self._compiled.params = None
 
     def inner_loop_gain(self, i: int, name: str, axis: int) -> float:
         """The gain :meth:`set_inner_loop_gain` sets (same arguments, same errors)."""
@@ -353,9 +374,30 @@ class World:
             raise WorldStateError(f"advance: duration must be finite and >= 0, got {duration!r}")
         # The small slack keeps 0.01 / 0.001 = 9.999... from losing a step.
         n = int(math.floor(duration / self._dt + 1e-6))
+        compiled = self._compiled_steps()
+        if compiled is not None and all(q.external_force is None for q in self._quads):
+            compiled.advance(self, n)
+            return n
         for _ in range(n):
             self.step()
         return n
+
+    @property
+    def engine(self) -> str:
+        """The engine :meth:`advance` uses: ``compiled`` or ``python``."""
+        return "python" if self._compiled_steps() is None else "compiled"
+
+    def _compiled_steps(self) -> CompiledSteps | None:
+        if self._compiled is None:
+            self._compiled = False
+            if self._engine != "python":
+                why = supported(self.config)
+                fn = kernel.compiled_advance() if why is None else None
+                if fn is not None:
+                    self._compiled = CompiledSteps(fn)
+                elif self._engine == "compiled":
+                    raise WorldStateError("engine 'compiled': " + (why or "numba is not installed"))
+        return self._compiled if isinstance(self._compiled, CompiledSteps) else None
 
     def step(self) -> None:
         """Advance the world by one ``dt``."""

@@ -1,0 +1,209 @@
+"""The bridge between the world's Python objects and its compiled step (:mod:`.kernel`).
+
+:class:`CompiledSteps` packs a :class:`~sim_bridge.physics.World`'s state (bodies,
+both vehicles' attitude, motors and inner loops, tensions, contacts, wind, the LCP's
+warm start) into one array, runs :func:`.kernel.advance` and unpacks the result into
+the same objects, so that everything else the world does stays as it is.
+:func:`supported` says whether the kernel knows every setting of a configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_bridge.physics import kernel as K  # noqa: N812 - the layout's constants, K.P_DT
+from sim_bridge.physics.config import WorldConfig
+from sim_bridge.physics.errors import WorldDivergedError
+from sim_bridge.physics.wind import _BLOCK
+
+if TYPE_CHECKING:
+    from sim_bridge.physics.world import World
+
+__all__ = ["CompiledSteps", "supported"]
+
+#: The settings the kernel implements, per configuration class. A setting added later
+#: (a new drag model, say) keeps the compiled path while it has its default value and
+#: sends the world to Python steps when it has another, until the kernel learns it.
+KNOWN_FIELDS: dict[str, frozenset[str]] = {
+    "WorldConfig": frozenset(
+        ["dt", "g", "vehicles", "cargo", "cables", "drag", "wind", "ground", "inner_loop", "motors"]
+    ),
+    "VehicleConfig": frozenset(
+        ["mass", "inertia", "max_thrust", "thrust_curve", "max_torque", "gear_height"]
+    ),
+    "CargoConfig": frozenset(["mass", "contact_height"]),
+    "CableConfig": frozenset(["length"]),
+    "DragConfig": frozenset(
+        ["enabled", "air_density", "rotor_drag", "vehicle_cd_area", "cargo_cd_area"]
+    ),
+    "WindConfig": frozenset(["mean", "gust_std", "gust_time_constant"]),
+    "GroundConfig": frozenset(["enabled", "z", "friction"]),
+    "InnerLoopConfig": frozenset(
+        ["attitude_p", "rate_p", "rate_i", "rate_d", "max_rate", "rate_integrator_limit"]
+    ),
+    "MotorConfig": frozenset(["time_constant"]),
+}
+
+
+def supported(config: WorldConfig) -> str | None:
+    """``None`` if the kernel knows every setting of ``config``, else what it does not."""
+
+    def walk(obj: Any, where: str) -> str | None:
+        if isinstance(obj, tuple):
+            for i, item in enumerate(obj):
+                why = walk(item, f"{where}[{i}]")
+                if why:
+                    return why
+            return None
+        if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+            return None
+        name = type(obj).__name__
+        known = KNOWN_FIELDS.get(name)
+        if known is None:
+            return f"{where}: the compiled step does not know {name}"
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if f.name not in known:
+                if f.default is not dataclasses.MISSING:
+                    default: Any = f.default
+                elif f.default_factory is not dataclasses.MISSING:
+                    default = f.default_factory()
+                else:
+                    default = None
+                if value != default:
+                    return f"{where}.{f.name}: the compiled step does not know this setting"
+                continue
+            why = walk(value, f"{where}.{f.name}")
+            if why:
+                return why
+        return None
+
+    return walk(config, "world")
+
+
+class CompiledSteps:
+    """Steps of one world in the compiled kernel (module docstring)."""
+
+    def __init__(self, fn: Callable[..., int]) -> None:
+        self.fn = fn
+        self.params: NDArray[np.float64] | None = None
+        self.block: NDArray[np.float64] = np.zeros(0)
+        self.block_of: object = None  # the wind's list the block was made from
+
+    def _params(self, world: World) -> NDArray[np.float64]:
+        s = world._solver
+        w = world._wind
+        pr = np.zeros(K.PARAMS)
+        pr[K.P_DT] = world._dt
+        pr[K.P_G] = world._g
+        pr[K.P_MASS : K.P_MASS + 3] = world._mass
+        pr[K.P_IM : K.P_IM + 3] = s._im
+        pr[K.P_LEN : K.P_LEN + 2] = s._len
+        pr[K.P_ZREST : K.P_ZREST + 3] = s._zrest
+        pr[K.P_GROUND] = 1.0 if s._ground_on else 0.0
+        pr[K.P_MU] = s._mu
+        pr[K.P_DRAG] = 1.0 if world._drag_on else 0.0
+        pr[K.P_CARGO_DRAG] = world._half_rho_cda_cargo
+        pr[K.P_WA : K.P_WA + 3] = w._a
+        pr[K.P_WB : K.P_WB + 3] = w._b
+        pr[K.P_WACT] = 1.0 if w._active else 0.0
+        pr[K.P_WMEAN : K.P_WMEAN + 3] = w._mean
+        for i, q in enumerate(world._quads):
+            b = K.PQUAD0 + i * K.PQUAD_N
+            loop = q.inner_loop
+            pr[b + K.K_MAXT] = q._max_thrust
+            pr[b + K.K_CURVE] = q._curve
+            pr[b + K.K_INERTIA : b + K.K_INERTIA + 3] = q._inertia
+            pr[b + K.K_MAXTAU : b + K.K_MAXTAU + 3] = q._max_torque
+            pr[b + K.K_WEIGHT] = q._weight
+            pr[b + K.K_ALPHA] = q._motor_alpha
+            pr[b + K.K_ROTOR : b + K.K_ROTOR + 3] = q._rotor_drag
+            pr[b + K.K_CDA : b + K.K_CDA + 3] = q._half_rho_cda
+            pr[b + K.K_KPATT : b + K.K_KPATT + 3] = loop._kp_att
+            pr[b + K.K_KPRATE : b + K.K_KPRATE + 3] = loop._kp_rate
+            pr[b + K.K_KI : b + K.K_KI + 3] = loop._ki_rate
+            pr[b + K.K_KD : b + K.K_KD + 3] = loop._kd_rate
+            pr[b + K.K_MAXRATE : b + K.K_MAXRATE + 3] = loop._max_rate
+            pr[b + K.K_INTLIM : b + K.K_INTLIM + 3] = loop._int_lim
+        return pr
+
+    def advance(self, world: World, n: int) -> None:
+        """Take ``n`` steps of ``world`` (its Python state before and after)."""
+        if self.params is None:
+            self.params = self._params(world)
+        wind = world._wind
+        x = self._pack(world)
+        warm = np.full(32, -1, dtype=np.int64)
+        for ids, mask in world._solver._warm.items():
+            warm[sum(1 << i for i in ids)] = mask
+        done = 0
+        try:
+            while done < n:
+                if wind._active:
+                    if wind._normals is not self.block_of:
+                        self.block = np.asarray(wind._normals, dtype=float)
+                        self.block_of = wind._normals
+                    if int(x[K.WK]) + 3 > self.block.size:  # WindModel.step's next block
+                        self.block = wind._rng.standard_normal(3 * _BLOCK)
+                        wind._normals = self.block.tolist()
+                        self.block_of = wind._normals
+                        x[K.WK] = 0.0
+                start = x[K.STEPS]
+                self.fn(x, self.params, warm, self.block, n - done)
+                done += int(x[K.STEPS] - start)
+                if not np.isfinite(x[K.P : K.V + 9]).all():
+                    break
+        finally:
+            self._unpack(world, x, warm)
+        if not np.isfinite(x[K.P : K.V + 9]).all():
+            raise WorldDivergedError(f"world state is not finite at t = {world.t:.3f} s")
+
+    @staticmethod
+    def _pack(world: World) -> NDArray[np.float64]:
+        w = world._wind
+        flat: list[float] = [*world._p, *world._v, *world._acc, *world._tension, *world._normal]
+        flat += [1.0 if g else 0.0 for g in world._on_ground]
+        flat += [*w._gust, *w.value, float(w._k), float(world._steps)]
+        for q in world._quads:
+            loop = q.inner_loop
+            last = loop._last_rate
+            flat += [*q.attitude, *q.body_rates, q.thrust, *q._torque, *loop._integral]
+            flat += [0.0, 0.0, 0.0, 0.0] if last is None else [*last, 1.0]
+            flat += [*q.command_attitude, q._command_force, 0.0]
+        return np.array(flat)
+
+    @staticmethod
+    def _unpack(world: World, x: NDArray[np.float64], warm: NDArray[np.int64]) -> None:
+        v = x.tolist()
+        world._p = v[K.P : K.P + 9]
+        world._v = v[K.V : K.V + 9]
+        world._acc = v[K.ACC : K.ACC + 9]
+        world._tension = v[K.TEN : K.TEN + 2]
+        world._normal = v[K.NORM : K.NORM + 3]
+        world._on_ground = [g != 0.0 for g in v[K.ONG : K.ONG + 3]]
+        w = world._wind
+        w._gust = v[K.GUST : K.GUST + 3]
+        w.value = (v[K.WIND], v[K.WIND + 1], v[K.WIND + 2])
+        w._k = int(v[K.WK])
+        world._steps = int(v[K.STEPS])
+        world.t = world._steps * world._dt
+        for i, q in enumerate(world._quads):
+            b = K.QUAD0 + i * K.QUAD_N
+            q.attitude = (v[b], v[b + 1], v[b + 2], v[b + 3])
+            q.body_rates = v[b + K.Q_RATE : b + K.Q_RATE + 3]
+            q.thrust = v[b + K.Q_THR]
+            q._torque = v[b + K.Q_TAU : b + K.Q_TAU + 3]
+            loop = q.inner_loop
+            loop._integral = v[b + K.Q_INT : b + K.Q_INT + 3]
+            last = v[b + K.Q_LAST : b + K.Q_LAST + 3]
+            loop._last_rate = (last[0], last[1], last[2]) if v[b + K.Q_HAS] != 0.0 else None
+        solver = world._solver
+        for mask in range(32):
+            if warm[mask] >= 0:
+                ids = tuple(i for i in range(5) if mask >> i & 1)
+                solver._warm[ids] = int(warm[mask])
