@@ -214,7 +214,7 @@ def simulate(
             v = world.vehicles
             theta, theta_rate = world.swing_angle()
             state = sensors.measure(v[0], v[1], theta, theta_rate)
-            failure = watch.check(t, world, theta)
+            failure = watch.check(t, world, theta, v)
             late = wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s
             if failure is None and late:
                 watch.fail(t, f"timeout: wall-clock limit of {wall_limit_s:g} s reached")
@@ -298,6 +298,10 @@ def simulate(
     )
 
 
+_BLOCK = 256  # control ticks of sensor noise drawn at once
+_ZEROS = [0.0] * 6
+
+
 class _Sensors:
     """What the controller is told at each tick: the truth, delayed, biased and noisy.
 
@@ -316,11 +320,21 @@ class _Sensors:
         self.history: list[np.ndarray] = []
         self.bias = np.asarray(noise.position_bias_m, dtype=float)
         self.swing_bias = math.radians(noise.swing_angle_bias_deg)
+        # Each tick draws: 6 position noises (if any), 6 velocity noises (if any), the
+        # swing angle's and the swing rate's.
+        self.n_pos = 6 if noise.position_m else 0
+        self.n_vel = 6 if noise.velocity_mps else 0
+        self.scale = np.array(
+            [noise.position_m] * self.n_pos
+            + [noise.velocity_mps] * self.n_vel
+            + [math.radians(noise.swing_angle_deg), math.radians(noise.swing_rate_dps)]
+        )
+        self.block: list[list[float]] = []
+        self.drawn = 0
 
     def measure(
         self, v1: VehicleState, v2: VehicleState, theta: float, theta_rate: float
     ) -> SystemState:
-        noise, rng = self.noise, self.rng
         p1, p2 = np.asarray(v1.position), np.asarray(v2.position)
         u1, u2 = np.asarray(v1.velocity), np.asarray(v2.velocity)
         if self.delayed:
@@ -332,16 +346,24 @@ class _Sensors:
             old = a + self.lag_frac * (b - a)
             p1, p2, u1, u2 = old[0:3], old[3:6], old[6:9], old[9:12]
             theta, theta_rate = float(old[12]), float(old[13])
-        pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
-        vel_noise = rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
-        th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
-        rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
+        k = self.drawn
+        if k == len(self.block):
+            # Noise for _BLOCK ticks at once: the same numbers, in the same order, as
+            # drawing each tick's (rng.normal(0, s, n) is s times n standard normals).
+            self.block = (self.rng.standard_normal((_BLOCK, self.scale.size)) * self.scale).tolist()
+            k = 0
+        z = self.block[k]
+        self.drawn = k + 1
+        m = self.n_pos
+        pos_noise = z[:6] if m else _ZEROS
+        vel_noise = z[m : m + 6] if self.n_vel else _ZEROS
+        th_noise, rate_noise = z[-2], z[-1]
         bias = self.bias
         return SystemState.from_arrays(
             p1 + bias[:3] + pos_noise[:3],
-            p2 + bias[3:] + pos_noise[3:],
+            p2 + bias[3:] + pos_noise[3:6],
             u1 + vel_noise[:3],
-            u2 + vel_noise[3:],
+            u2 + vel_noise[3:6],
             theta + self.swing_bias + th_noise,
             theta_rate + rate_noise,
         )
@@ -353,6 +375,11 @@ class _Watch:
     def __init__(self, mission: Mission, limits: LimitsConfig) -> None:
         self.limits = limits
         self.target = np.concatenate([mission.target.xi1, mission.target.xi2])
+        self.target_list: list[float] = self.target.tolist()
+        self.fence = (
+            [float(x) for x in limits.geofence_min],
+            [float(x) for x in limits.geofence_max],
+        )
         self.airborne = not mission.start.on_ground
         self.failure: tuple[float, str] | None = None
         # warnings: first time and how long, per condition
@@ -368,13 +395,23 @@ class _Watch:
         self.first.setdefault(key, t)
         self.count[key] = self.count.get(key, 0) + 1
 
-    def check(self, t: float, world: World, theta: float) -> tuple[float, str] | None:
-        """The failure at this tick, if any (warnings are only counted)."""
-        v = world.vehicles
-        pos = np.concatenate([np.asarray(v[0].position), np.asarray(v[1].position)])
-        if not np.all(np.isfinite(pos)) or not math.isfinite(theta):
+    def check(
+        self,
+        t: float,
+        world: World,
+        theta: float,
+        vehicles: tuple[VehicleState, VehicleState] | None = None,
+    ) -> tuple[float, str] | None:
+        """The failure at this tick, if any (warnings are only counted).
+
+        ``vehicles``: the world's snapshot of this tick, if the caller has it already.
+        Scalar math: this runs at every control tick.
+        """
+        v = world.vehicles if vehicles is None else vehicles
+        pos = v[0].position.tolist() + v[1].position.tolist()
+        if not all(math.isfinite(x) for x in pos) or not math.isfinite(theta):
             self.fail(t, "diverged: the state is not finite")
-        elif float(np.abs(pos - self.target).max()) > DIVERGED_M:
+        elif max(abs(a - b) for a, b in zip(pos, self.target_list, strict=True)) > DIVERGED_M:
             self.fail(t, f"diverged: a vehicle is more than {DIVERGED_M:g} m from its target")
         else:
             on = [v[0].on_ground, v[1].on_ground]
@@ -390,16 +427,15 @@ class _Watch:
                     f"limit: swing {math.degrees(theta):.1f} deg beyond limits.max_swing_deg "
                     f"{lim.max_swing_deg:g}",
                 )
+            lo, hi = self.fence
             for i in (0, 1):
                 p = pos[3 * i : 3 * i + 3]
-                if self.failure is None and (
-                    np.any(p < np.asarray(lim.geofence_min))
-                    or np.any(p > np.asarray(lim.geofence_max))
-                ):
+                outside = any(p[j] < lo[j] or p[j] > hi[j] for j in range(3))
+                if self.failure is None and outside:
                     self.fail(
                         t, f"limit: vehicle {i + 1} left the geofence at {np.round(p, 2).tolist()}"
                     )
-            if world.cargo.on_ground:
+            if world.ground_forces[2] > 0.0:  # the cargo on the ground
                 self._warn("the cargo rests on the ground", t)
             # (at t = 0 nothing has pulled yet: the world reports no tension)
             if self.airborne and not any(on) and t > 0.0:

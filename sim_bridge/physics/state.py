@@ -5,6 +5,7 @@ Frames: world ENU (z up), bodies FLU, quaternions ``(w, x, y, z)`` body to world
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,12 +59,14 @@ def vec3(value: ArrayLike, what: str) -> Vec3:
 def unit_quat(value: ArrayLike, what: str) -> Quat:
     """``value`` as a normalised quaternion ``(w, x, y, z)``, else :class:`WorldStateError`."""
     try:
-        a = np.asarray(value, dtype=float).reshape(-1)
+        a = np.asarray(value, dtype=float)
+        if a.ndim != 1:
+            a = a.reshape(-1)
     except (TypeError, ValueError) as exc:
         raise WorldStateError(f"{what}: not a numeric quaternion ({exc})") from None
-    if a.shape != (4,) or not np.all(np.isfinite(a)):
+    if a.shape != (4,) or not np.isfinite(a).all():
         raise WorldStateError(f"{what}: expected 4 finite numbers (w, x, y, z), got {value!r}")
-    n = float(np.linalg.norm(a))
+    n = math.sqrt(a.dot(a))  # np.linalg.norm(a), without its checks (twice per control tick)
     if n < 1e-6:
         raise WorldStateError(f"{what}: quaternion has zero norm")
     return float(a[0] / n), float(a[1] / n), float(a[2] / n), float(a[3] / n)
