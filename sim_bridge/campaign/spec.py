@@ -282,12 +282,16 @@ def _mission_file(c: Table, ref: str, base_dir: Path | None) -> tuple[str, str]:
         raise c.error("mission", f"cannot read {path}: {exc}") from None
 
 
+#: A table with one of these keys is a distribution (its ``dist`` may be missing: an error).
+_DIST_KEYS = {"dist", "low", "high", "mean", "std", "median", "sigma", "bounds", "values"}
+
+
 def _leaves(t: Table, prefix: str) -> list[tuple[str, Table, str]]:
     """``(mission key, table, name in that table)`` of every leaf: nested tables flattened."""
     out = []
     for k, v in t.items():
         key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict) and "dist" not in v:
+        if isinstance(v, dict) and not _DIST_KEYS & set(v):
             out.extend(_leaves(t.table(k), key))
         else:
             out.append((key, t, k))
