@@ -8,8 +8,10 @@ attitude/thrust command from a simple position hold that sways both vehicles
 0.3 m at 0.2 Hz (the cables stay taut; the table counts ticks with a slack
 one). Prints microseconds per physics step and the real-time factor
 (simulated seconds per second, of wall-clock and of process CPU time) for the
-default world (drag on, calm air), a gusty one and one without drag; the goal
-is >= 20x. Single-threaded: it uses one core. On a shared machine the wall
+default world (drag on, calm air), a gusty one and one without drag, for both
+engines of :meth:`World.advance` (``compiled``, the default with numba, after a
+warm-up that loads its cache; ``python``); the goal (issue 10) is >= 100x with the
+compiled engine. Single-threaded: it uses one core. On a shared machine the wall
 figure suffers from other processes; the CPU figure is what one core does.
 """
 
@@ -27,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from sim_bridge.physics import VehicleState, World, WorldConfig, command_from_thrust  # noqa: E402
 
-GOAL_RTF = 20.0
+GOAL_RTF = 100.0
 
 
 def _hold_command(
@@ -52,9 +54,9 @@ def _hold_command(
     return (qw / qn, qx / qn, qy / qn, 0.0), s
 
 
-def run(cfg: WorldConfig, seconds: float) -> tuple[float, float, float, int]:
+def run(cfg: WorldConfig, seconds: float, engine: str) -> tuple[float, float, float, int]:
     """Return (us per step, real-time factor, CPU real-time factor, ticks with a slack cable)."""
-    world = World(cfg, seed=1)
+    world = World(cfg, seed=1, engine=engine)
     start = [(-1.0, -0.3, 2.54), (-0.6, 1.0, 2.54)]
     world.reset(start)
     steps_per_tick = int(round(0.01 / world.dt))
@@ -72,8 +74,7 @@ def run(cfg: WorldConfig, seconds: float) -> tuple[float, float, float, int]:
             target = (start[i][0] + dx, start[i][1], start[i][2])
             q, s = _hold_command(world, vehicles[i], cargo, i, target)
             world.set_command(i, q, s)
-        for _ in range(steps_per_tick):
-            world.step()
+        world.advance(steps_per_tick * world.dt)
         if min(world.cable_tensions) == 0.0:
             slack += 1
     wall = time.perf_counter() - t_wall
@@ -95,14 +96,20 @@ def main(argv: list[str] | None = None) -> int:
         "ideal (no drag)": WorldConfig.from_dict({"drag": {"enabled": False}}),
     }
     print(f"physics world, dt = 1 ms, both inner loops active, {args.seconds:g} s simulated")
-    print(f"{'case':34s} {'us/step':>8s} {'RTF wall':>9s} {'RTF cpu':>8s} {'slack ticks':>11s}")
+    run(WorldConfig(), 0.1, "compiled")  # warm-up: numba and the kernel's cache
+    print(
+        f"{'case':34s} {'engine':9s} {'us/step':>8s} {'RTF wall':>9s} {'RTF cpu':>8s} "
+        f"{'slack ticks':>11s}"
+    )
     ok = True
     for name, cfg in cases.items():
-        results = [run(cfg, args.seconds) for _ in range(args.repeat)]
-        us, rtf, rtf_cpu, slack = min(results, key=lambda r: r[0])
-        ok &= rtf >= GOAL_RTF
-        print(f"{name:34s} {us:8.1f} {rtf:8.1f}x {rtf_cpu:7.1f}x {slack:11d}")
-    print(f"goal: >= {GOAL_RTF:g}x real time -> {'met' if ok else 'MISSED'}")
+        for engine in ("compiled", "python"):
+            results = [run(cfg, args.seconds, engine) for _ in range(args.repeat)]
+            us, rtf, rtf_cpu, slack = min(results, key=lambda r: r[0])
+            if engine == "compiled":
+                ok &= rtf_cpu >= GOAL_RTF
+            print(f"{name:34s} {engine:9s} {us:8.1f} {rtf:8.1f}x {rtf_cpu:7.1f}x {slack:11d}")
+    print(f"goal: compiled >= {GOAL_RTF:g}x real time (CPU) -> {'met' if ok else 'MISSED'}")
     return 0
 
 

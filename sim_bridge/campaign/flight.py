@@ -252,7 +252,7 @@ def worker_info() -> dict[str, Any]:
     import platform
     from importlib.metadata import version
 
-    from sim_bridge.physics.world import engine_name
+    from sim_bridge.physics import engine_name
 
     return {
         "twinlift": version("twinlift"),

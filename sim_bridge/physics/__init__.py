@@ -21,7 +21,9 @@ quaternions ``(w, x, y, z)`` body-to-world; SI units):
     Test hook: apply ``force`` (world frame, N) at vehicle ``i``'s centre of
     mass instead of the inner loop and motors (``None`` restores them).
 ``world.step()`` / ``world.advance(duration)``
-    One physics step / as many steps as fit in ``duration``.
+    One physics step / as many steps as fit in ``duration`` (``advance`` in the
+    compiled kernel where numba is installed: ``World(..., engine=...)``,
+    :func:`engine_name`; the same results).
 ``world.t``; ``world.vehicles[i]`` -> ``VehicleState`` (position, velocity,
 attitude, body_rates, thrust, on_ground); ``world.cargo`` -> ``CargoState``
 (position, velocity, on_ground); ``world.cable_tensions`` -> ``(T1, T2)``;
@@ -74,9 +76,10 @@ from sim_bridge.physics.errors import (
 from sim_bridge.physics.swing import swing_angle, swing_angle_and_rate
 from sim_bridge.physics.vehicle import InnerLoop, command_from_thrust, thrust_from_command
 from sim_bridge.physics.wind import WindModel
-from sim_bridge.physics.world import CargoState, VehicleState, World
+from sim_bridge.physics.world import ENGINES, CargoState, VehicleState, World, engine_name
 
 __all__ = [
+    "ENGINES",
     "CableConfig",
     "CargoConfig",
     "CargoState",
@@ -97,6 +100,7 @@ __all__ = [
     "WorldDivergedError",
     "WorldStateError",
     "command_from_thrust",
+    "engine_name",
     "swing_angle",
     "swing_angle_and_rate",
     "thrust_from_command",

@@ -94,6 +94,9 @@ class CompiledSteps:
         self.params: NDArray[np.float64] | None = None
         self.block: NDArray[np.float64] = np.zeros(0)
         self.block_of: object = None  # the wind's list the block was made from
+        # by candidate mask, -1: none; [32] set by the kernel when it writes one
+        self.warm = np.full(33, -1, dtype=np.int64)
+        self.warm_clean = True
 
     def _params(self, world: World) -> NDArray[np.float64]:
         s = world._solver
@@ -138,9 +141,7 @@ class CompiledSteps:
             self.params = self._params(world)
         wind = world._wind
         x = self._pack(world)
-        warm = np.full(32, -1, dtype=np.int64)
-        for ids, mask in world._solver._warm.items():
-            warm[sum(1 << i for i in ids)] = mask
+        warm = self._warm(world._solver._warm)
         done = 0
         try:
             while done < n:
@@ -153,57 +154,86 @@ class CompiledSteps:
                         wind._normals = self.block.tolist()
                         self.block_of = wind._normals
                         x[K.WK] = 0.0
-                start = x[K.STEPS]
-                self.fn(x, self.params, warm, self.block, n - done)
-                done += int(x[K.STEPS] - start)
-                if not np.isfinite(x[K.P : K.V + 9]).all():
+                done += self.fn(x, self.params, warm, self.block, n - done)
+                if x[K.DIVERGED]:
                     break
         finally:
-            self._unpack(world, x, warm)
-        if not np.isfinite(x[K.P : K.V + 9]).all():
+            self._unpack(world, x)
+            self._unwarm(world._solver, warm)
+        if x[K.DIVERGED]:
             raise WorldDivergedError(f"world state is not finite at t = {world.t:.3f} s")
+
+    def _warm(self, table: dict[tuple[int, ...], int]) -> NDArray[np.int64]:
+        """The LCP's warm start as an array by candidate mask (``-1``: none)."""
+        if not table and self.warm_clean:
+            return self.warm  # (flying: the kernel's two-cable case has none)
+        warm = self.warm
+        warm[:32] = -1
+        warm[32] = 0
+        for ids, mask in table.items():
+            warm[sum(1 << i for i in ids)] = mask
+        self.warm_clean = not table
+        return warm
+
+    def _unwarm(self, solver: Any, warm: NDArray[np.int64]) -> None:
+        if warm[32] <= 0 and self.warm_clean:
+            return
+        self.warm_clean = False
+        for m in np.flatnonzero(warm[:32] >= 0).tolist():
+            solver._warm[tuple(i for i in range(5) if m >> i & 1)] = int(warm[m])
 
     @staticmethod
     def _pack(world: World) -> NDArray[np.float64]:
         w = world._wind
-        flat: list[float] = [*world._p, *world._v, *world._acc, *world._tension, *world._normal]
-        flat += [1.0 if g else 0.0 for g in world._on_ground]
-        flat += [*w._gust, *w.value, float(w._k), float(world._steps)]
-        for q in world._quads:
-            loop = q.inner_loop
-            last = loop._last_rate
-            flat += [*q.attitude, *q.body_rates, q.thrust, *q._torque, *loop._integral]
-            flat += [0.0, 0.0, 0.0, 0.0] if last is None else [*last, 1.0]
-            flat += [*q.command_attitude, q._command_force, 0.0]
-        return np.array(flat)
+        q0, q1 = world._quads
+        l0, l1 = q0.inner_loop, q1.inner_loop
+        a, b = l0._last_rate, l1._last_rate
+        return np.array(
+            [
+                *world._p, *world._v, *world._acc, *world._tension, *world._normal,
+                *world._on_ground, *w._gust, *w.value, w._k, world._steps,
+                *q0.attitude, *q0.body_rates, q0.thrust, *q0._torque, *l0._integral,
+                *(_NO_RATE if a is None else a), a is not None,
+                *q0.command_attitude, q0._command_force, 0.0,
+                *q1.attitude, *q1.body_rates, q1.thrust, *q1._torque, *l1._integral,
+                *(_NO_RATE if b is None else b), b is not None,
+                *q1.command_attitude, q1._command_force, 0.0,
+                0.0, 0.0,
+            ],
+            dtype=float,
+        )  # fmt: skip
 
     @staticmethod
-    def _unpack(world: World, x: NDArray[np.float64], warm: NDArray[np.int64]) -> None:
+    def _unpack(world: World, x: NDArray[np.float64]) -> None:
         v = x.tolist()
-        world._p = v[K.P : K.P + 9]
-        world._v = v[K.V : K.V + 9]
-        world._acc = v[K.ACC : K.ACC + 9]
-        world._tension = v[K.TEN : K.TEN + 2]
-        world._normal = v[K.NORM : K.NORM + 3]
-        world._on_ground = [g != 0.0 for g in v[K.ONG : K.ONG + 3]]
+        world._p = v[0:9]
+        world._v = v[9:18]
+        world._acc = v[18:27]
+        world._tension = v[27:29]
+        world._normal = v[29:32]
+        world._on_ground = [v[32] != 0.0, v[33] != 0.0, v[34] != 0.0]
         w = world._wind
-        w._gust = v[K.GUST : K.GUST + 3]
-        w.value = (v[K.WIND], v[K.WIND + 1], v[K.WIND + 2])
-        w._k = int(v[K.WK])
-        world._steps = int(v[K.STEPS])
-        world.t = world._steps * world._dt
-        for i, q in enumerate(world._quads):
-            b = K.QUAD0 + i * K.QUAD_N
+        w._gust = v[35:38]
+        w.value = (v[38], v[39], v[40])
+        w._k = int(v[41])
+        world._steps = steps = int(v[42])
+        world.t = steps * world._dt
+        for b, q in ((K.QUAD0, world._quads[0]), (K.QUAD0 + K.QUAD_N, world._quads[1])):
             q.attitude = (v[b], v[b + 1], v[b + 2], v[b + 3])
-            q.body_rates = v[b + K.Q_RATE : b + K.Q_RATE + 3]
-            q.thrust = v[b + K.Q_THR]
-            q._torque = v[b + K.Q_TAU : b + K.Q_TAU + 3]
+            q.body_rates = v[b + 4 : b + 7]
+            q.thrust = v[b + 7]
+            q._torque = v[b + 8 : b + 11]
             loop = q.inner_loop
-            loop._integral = v[b + K.Q_INT : b + K.Q_INT + 3]
-            last = v[b + K.Q_LAST : b + K.Q_LAST + 3]
-            loop._last_rate = (last[0], last[1], last[2]) if v[b + K.Q_HAS] != 0.0 else None
-        solver = world._solver
-        for mask in range(32):
-            if warm[mask] >= 0:
-                ids = tuple(i for i in range(5) if mask >> i & 1)
-                solver._warm[ids] = int(warm[mask])
+            loop._integral = v[b + 11 : b + 14]
+            loop._last_rate = (v[b + 14], v[b + 15], v[b + 16]) if v[b + 17] != 0.0 else None
+
+
+_NO_RATE = (0.0, 0.0, 0.0)
+# The layout _pack and _unpack write out by hand.
+assert (K.P, K.V, K.ACC, K.TEN, K.NORM, K.ONG, K.GUST, K.WIND, K.WK, K.STEPS) == (
+    0, 9, 18, 27, 29, 32, 35, 38, 41, 42,
+)  # fmt: skip
+assert (K.Q_ATT, K.Q_RATE, K.Q_THR, K.Q_TAU, K.Q_INT, K.Q_LAST, K.Q_HAS, K.Q_CMD) == (
+    0, 4, 7, 8, 11, 14, 17, 18,
+)  # fmt: skip
+assert K.Q_FORCE == 22 and K.QUAD_N == 24 and K.STATE == K.QUAD0 + 2 * K.QUAD_N + 2

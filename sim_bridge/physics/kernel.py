@@ -33,7 +33,9 @@ GUST, WIND, WK = 35, 38, 41  # gust (3), wind value (3), index into the normals 
 STEPS = 42
 QUAD0, QUAD_N = 43, 24  # per vehicle, QUAD_N entries from QUAD0 + i * QUAD_N:
 Q_ATT, Q_RATE, Q_THR, Q_TAU, Q_INT, Q_LAST, Q_HAS, Q_CMD, Q_FORCE = 0, 4, 7, 8, 11, 14, 17, 18, 22
-STATE = QUAD0 + 2 * QUAD_N
+DIVERGED = QUAD0 + 2 * QUAD_N  # set to 1 when the state stops being finite
+WARMED = DIVERGED + 1  # set to 1 when the LCP's warm start was written
+STATE = WARMED + 1
 
 # -- parameter array layout --------------------------------------------------------------------
 (P_DT, P_G, P_MASS, P_IM, P_LEN, P_ZREST, P_GROUND, P_MU, P_DRAG, P_CARGO_DRAG) = (
@@ -65,6 +67,28 @@ def _orders() -> I:
 ORDERS = _orders()
 
 
+def _axis_torque(
+    x: F, pr: F, qb: int, pb: int, j: int, e_att: float, rate: float, last: float,
+    landed: bool, dt: float,
+) -> float:  # fmt: skip
+    """One axis of :meth:`.vehicle.InnerLoop.torque` (the rate setpoint from the attitude error)."""
+    kp_att = pr[pb + K_KPATT + j]
+    mr = pr[pb + K_MAXRATE + j]
+    rs = 2.0 * kp_att * e_att
+    rs = mr if rs > mr else (-mr if rs < -mr else rs)
+    e = rs - rate
+    if not landed:
+        lim = pr[pb + K_INTLIM + j]
+        acc = x[qb + Q_INT + j] + pr[pb + K_KI + j] * e * dt
+        x[qb + Q_INT + j] = lim if acc > lim else (-lim if acc < -lim else acc)
+    inertia = pr[pb + K_INERTIA + j]
+    mt = pr[pb + K_MAXTAU + j]
+    tau = inertia * (
+        pr[pb + K_KPRATE + j] * e + x[qb + Q_INT + j] - pr[pb + K_KD + j] * (rate - last) / dt
+    )
+    return mt if tau > mt else (-mt if tau < -mt else tau)
+
+
 def _quad_forces(
     x: F, pr: F, qb: int, pb: int, vx: float, vy: float, vz: float,
     wx: float, wy: float, wz: float, landed: bool, dt: float,
@@ -80,35 +104,18 @@ def _quad_forces(
     ez = qw * sz - qx * sy + qy * sx - qz * sw
     if ew < 0.0:
         ex, ey, ez = -ex, -ey, -ez
-    e3 = (ex, ey, ez)
-    rates = (r0, r1, r2)
     if x[qb + Q_HAS] != 0.0:
         last = (x[qb + Q_LAST], x[qb + Q_LAST + 1], x[qb + Q_LAST + 2])
     else:
-        last = rates
+        last = (r0, r1, r2)
     x[qb + Q_LAST] = r0
     x[qb + Q_LAST + 1] = r1
     x[qb + Q_LAST + 2] = r2
     x[qb + Q_HAS] = 1.0
-    tau_cmd = [0.0, 0.0, 0.0]
-    for j in range(3):
-        kp_att = pr[pb + K_KPATT + j]
-        mr = pr[pb + K_MAXRATE + j]
-        rs = 2.0 * kp_att * e3[j]
-        rs = mr if rs > mr else (-mr if rs < -mr else rs)
-        e = rs - rates[j]
-        if not landed:
-            lim = pr[pb + K_INTLIM + j]
-            acc = x[qb + Q_INT + j] + pr[pb + K_KI + j] * e * dt
-            x[qb + Q_INT + j] = lim if acc > lim else (-lim if acc < -lim else acc)
-        inertia = pr[pb + K_INERTIA + j]
-        mt = pr[pb + K_MAXTAU + j]
-        tau = inertia * (
-            pr[pb + K_KPRATE + j] * e
-            + x[qb + Q_INT + j]
-            - pr[pb + K_KD + j] * (rates[j] - last[j]) / dt
-        )
-        tau_cmd[j] = mt if tau > mt else (-mt if tau < -mt else tau)
+    t0c = _axis_torque(x, pr, qb, pb, 0, ex, r0, last[0], landed, dt)
+    t1c = _axis_torque(x, pr, qb, pb, 1, ey, r1, last[1], landed, dt)
+    t2c = _axis_torque(x, pr, qb, pb, 2, ez, r2, last[2], landed, dt)
+    tau_cmd = (t0c, t1c, t2c)
     # -- motors
     a = pr[pb + K_ALPHA]
     thrust = x[qb + Q_THR] + a * (x[qb + Q_FORCE] - x[qb + Q_THR])
@@ -417,6 +424,7 @@ def _accelerations(
     for j in range(k):
         key |= 1 << ids[j]
     warm[key] = _lcp(A, c, k, warm[key], 0, lam)
+    warm[32] = 1
     _apply(k, kind, body, nrm, lam, acc, im)
 
 
@@ -486,20 +494,18 @@ def _violations(p: F, pr: F, ids: I, gaps: F) -> int:
     return k
 
 
-def _project(p: F, v: F, active: int, pr: F, imp: F) -> bool:
-    """solver.project: in place; ``imp[cid]`` the velocity impulses; True if any is > 0."""
+def _project(
+    p: F, v: F, active: int, pr: F, imp: F,
+    ids: I, gaps: F, kind: I, body: I, nrm: F, dist: F, lam: F, A: F, c: F,
+) -> bool:  # fmt: skip
+    """solver.project: in place; ``imp[cid]`` the velocity impulses; True if any is > 0.
+
+    ``ids`` ... ``c``: scratch arrays of 5 (``nrm`` 5 x 3, ``A`` 5 x 5), the caller's.
+    """
     im = pr[P_IM : P_IM + 3]
-    ids = np.empty(5, dtype=np.int64)
-    gaps = np.empty(5)
     k = _violations(p, pr, ids, gaps)
     if k == 0:
         return False
-    kind = np.empty(5, dtype=np.int64)
-    body = np.empty(5, dtype=np.int64)
-    nrm = np.empty((5, 3))
-    dist = np.empty(5)
-    lam = np.empty(5)
-    A = np.empty((5, 5))
     _rows(p, ids, k, kind, body, nrm, dist)
     for _ in range(4):
         worst = -min_of(gaps, k)
@@ -519,7 +525,6 @@ def _project(p: F, v: F, active: int, pr: F, imp: F) -> bool:
         if k == 0:
             return False
         _rows(p, ids, k, kind, body, nrm, dist)
-    c = np.empty(5)
     _rates(k, kind, body, nrm, v, c)
     if min_of(c, k) >= -VEL_PROJ_TOL:
         return False
@@ -565,6 +570,17 @@ def advance(x: F, pr: F, warm: I, normals: F, n: int) -> int:
     bias = np.empty(5)
     ids = np.empty(5, dtype=np.int64)
     imp = np.empty(5)
+    # the projection's scratch
+    s_ids = np.empty(5, dtype=np.int64)
+    s_gaps = np.empty(5)
+    s_kind = np.empty(5, dtype=np.int64)
+    s_body = np.empty(5, dtype=np.int64)
+    s_nrm = np.empty((5, 3))
+    s_dist = np.empty(5)
+    s_lam = np.empty(5)
+    s_A = np.empty((5, 5))
+    s_c = np.empty(5)
+    force = np.empty(5)
     for step in range(n):
         # -- wind (WindModel.step)
         if pr[P_WACT] != 0.0:
@@ -629,12 +645,14 @@ def advance(x: F, pr: F, warm: I, normals: F, n: int) -> int:
                 active |= 1 << ids[j]
         for j in range(5):
             imp[j] = 0.0
-        impulses = _project(p1, v1, active, pr, imp)
+        impulses = _project(
+            p1, v1, active, pr, imp, s_ids, s_gaps, s_kind, s_body, s_nrm, s_dist, s_lam, s_A, s_c
+        )
         if flying and not impulses:
             x[TEN], x[TEN + 1] = lam2[0], lam2[1]
             x[NORM] = x[NORM + 1] = x[NORM + 2] = 0.0
         else:
-            force = np.zeros(5)
+            force[:] = 0.0
             for j in range(k):
                 force[ids[j]] = lam2[j]
             for cid in range(5):
@@ -671,6 +689,7 @@ def advance(x: F, pr: F, warm: I, normals: F, n: int) -> int:
             x[V + j] = v1[j]
         x[STEPS] += 1.0
         if not math.isfinite(total):
+            x[DIVERGED] = 1.0
             return step + 1
     return n
 
@@ -696,9 +715,9 @@ def compiled_advance() -> Callable[[F, F, I, F, int], int] | None:
             jit: Any = numba.njit(cache=True, nogil=True)
             g = globals()
             for name in (
-                "_quad_forces", "_rows", "_inv_mass", "_rates", "_apply", "_solve_subset",
-                "_check", "_lcp", "_accelerations", "_two_cables", "_violations", "_project",
-                "min_of",
+                "_axis_torque", "_quad_forces", "_rows", "_inv_mass", "_rates", "_apply",
+                "_solve_subset", "_check", "_lcp", "_accelerations", "_two_cables", "_violations",
+                "_project", "min_of",
             ):  # fmt: skip
                 g[name] = jit(g[name])
             _COMPILED.append(jit(advance))

@@ -311,14 +311,21 @@ class World:
     def vehicles(self) -> tuple[VehicleState, VehicleState]:
         """Snapshots of both vehicles."""
         out = []
+        p, v, a = self._p, self._v, self._acc
         for i, quad in enumerate(self._quads):
+            k = 3 * i
+            # One array per snapshot, its fields views of it (a numpy call costs more
+            # than the copy): run at every control tick.
+            x = np.array(
+                [*p[k : k + 3], *v[k : k + 3], *a[k : k + 3], *quad.attitude, *quad.body_rates]
+            )
             out.append(
                 VehicleState(
-                    position=np.array(self._p[3 * i : 3 * i + 3]),
-                    velocity=np.array(self._v[3 * i : 3 * i + 3]),
-                    acceleration=np.array(self._acc[3 * i : 3 * i + 3]),
-                    attitude=np.array(quad.attitude),
-                    body_rates=np.array(quad.body_rates),
+                    position=x[0:3],
+                    velocity=x[3:6],
+                    acceleration=x[6:9],
+                    attitude=x[9:13],
+                    body_rates=x[13:16],
                     thrust=quad.produced_thrust,
                     on_ground=self._on_ground[i],
                 )
@@ -374,8 +381,10 @@ class World:
             raise WorldStateError(f"advance: duration must be finite and >= 0, got {duration!r}")
         # The small slack keeps 0.01 / 0.001 = 9.999... from losing a step.
         n = int(math.floor(duration / self._dt + 1e-6))
-        compiled = self._compiled_steps()
-        if compiled is not None and all(q.external_force is None for q in self._quads):
+        compiled = self._compiled if self._compiled else self._compiled_steps()
+        q0, q1 = self._quads
+        if compiled and q0.external_force is None and q1.external_force is None:
+            assert isinstance(compiled, CompiledSteps)
             compiled.advance(self, n)
             return n
         for _ in range(n):
