@@ -82,8 +82,8 @@ def _axis_torque(
         acc = x[qb + Q_INT + j] + pr[pb + K_KI + j] * e * dt
         x[qb + Q_INT + j] = lim if acc > lim else (-lim if acc < -lim else acc)
     inertia = pr[pb + K_INERTIA + j]
-    mt = pr[pb + K_MAXTAU + j]
-    tau = inertia * (
+    mt: float = pr[pb + K_MAXTAU + j]
+    tau: float = inertia * (
         pr[pb + K_KPRATE + j] * e + x[qb + Q_INT + j] - pr[pb + K_KD + j] * (rate - last) / dt
     )
     return mt if tau > mt else (-mt if tau < -mt else tau)
