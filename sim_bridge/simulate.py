@@ -299,7 +299,7 @@ def simulate(
 
 
 _BLOCK = 256  # control ticks of sensor noise drawn at once
-_ZEROS = [0.0] * 6
+_ZEROS = np.zeros(6)
 
 
 class _Sensors:
@@ -329,14 +329,13 @@ class _Sensors:
             + [noise.velocity_mps] * self.n_vel
             + [math.radians(noise.swing_angle_deg), math.radians(noise.swing_rate_dps)]
         )
-        self.block: list[list[float]] = []
+        self.block = np.zeros((0, self.scale.size))
         self.drawn = 0
 
     def measure(
         self, v1: VehicleState, v2: VehicleState, theta: float, theta_rate: float
     ) -> SystemState:
-        p1, p2 = np.asarray(v1.position), np.asarray(v2.position)
-        u1, u2 = np.asarray(v1.velocity), np.asarray(v2.velocity)
+        p1, p2, u1, u2 = v1.position, v2.position, v1.velocity, v2.velocity
         if self.delayed:
             now = np.concatenate([p1, p2, u1, u2, [theta, theta_rate]])
             self.history.append(now)
@@ -350,22 +349,21 @@ class _Sensors:
         if k == len(self.block):
             # Noise for _BLOCK ticks at once: the same numbers, in the same order, as
             # drawing each tick's (rng.normal(0, s, n) is s times n standard normals).
-            self.block = (self.rng.standard_normal((_BLOCK, self.scale.size)) * self.scale).tolist()
+            self.block = self.rng.standard_normal((_BLOCK, self.scale.size)) * self.scale
             k = 0
         z = self.block[k]
         self.drawn = k + 1
         m = self.n_pos
         pos_noise = z[:6] if m else _ZEROS
         vel_noise = z[m : m + 6] if self.n_vel else _ZEROS
-        th_noise, rate_noise = z[-2], z[-1]
         bias = self.bias
-        return SystemState.from_arrays(
+        return SystemState(
             p1 + bias[:3] + pos_noise[:3],
             p2 + bias[3:] + pos_noise[3:6],
             u1 + vel_noise[:3],
             u2 + vel_noise[3:6],
-            theta + self.swing_bias + th_noise,
-            theta_rate + rate_noise,
+            float(theta + self.swing_bias + z[-2]),
+            float(theta_rate + z[-1]),
         )
 
 

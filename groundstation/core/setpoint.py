@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from groundstation.core.frames import rotation_to_quat, thrust_axis
+from groundstation.core.frames import thrust_axis
 
 __all__ = [
     "Setpoint",
@@ -132,7 +132,7 @@ def thrust_to_setpoint(
     yaw : float
         Commanded yaw in ENU (rad, from east, counter-clockwise).
     """
-    ux, uy, uz = (float(v) for v in np.asarray(thrust_vector, dtype=float).reshape(-1))
+    ux, uy, uz = np.asarray(thrust_vector, dtype=float).reshape(-1).tolist()
     if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz)):
         raise ValueError(f"thrust vector must be 3 finite numbers, got {(ux, uy, uz)!r}")
     # Scalar math: this runs twice per control tick, numpy's per-call overhead dominates here.
@@ -162,8 +162,7 @@ def thrust_to_setpoint(
     yx, yy, yz = yx / n, yy / n, yz / n
     # x_b = y_b x axis
     xx, xy, xz = yy * az - yz * ay, yz * ax - yx * az, yx * ay - yy * ax
-    R_d = np.array([[xx, yx, ax], [xy, yy, ay], [xz, yz, az]])
-    q_enu = rotation_to_quat(R_d)
+    q_enu = _quat_of_axes(xx, xy, xz, yx, yy, yz, ax, ay, az)
 
     bx, by, bz = thrust_axis(attitude)  # the current thrust axis b
     force = ux * bx + uy * by + uz * bz
@@ -179,6 +178,40 @@ def thrust_to_setpoint(
         tilt_saturated=tilt_saturated,
         thrust_saturated=thrust != command,
     )
+
+
+def _quat_of_axes(
+    xx: float,
+    xy: float,
+    xz: float,
+    yx: float,
+    yy: float,
+    yz: float,
+    ax: float,
+    ay: float,
+    az: float,
+) -> Vec:
+    """:func:`~groundstation.core.frames.rotation_to_quat` of the matrix of columns x, y, a.
+
+    The same arithmetic in scalar math (and the same normalisation, ``q / sqrt(q . q)``),
+    without building the matrix: this runs twice per control tick.
+    """
+    tr = xx + yy + az
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (yz - ay) / s, (ax - xz) / s, (xy - yx) / s]
+    elif xx > yy and xx > az:
+        s = 2.0 * math.sqrt(1.0 + xx - yy - az)
+        q = [(yz - ay) / s, 0.25 * s, (yx + xy) / s, (ax + xz) / s]
+    elif yy > az:
+        s = 2.0 * math.sqrt(1.0 + yy - xx - az)
+        q = [(ax - xz) / s, (yx + xy) / s, 0.25 * s, (ay + yz) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + az - xx - yy)
+        q = [(xy - yx) / s, (ax + xz) / s, (ay + yz) / s, 0.25 * s]
+    a = np.array(q)
+    a /= math.sqrt(a.dot(a))
+    return -a if a[0] < 0.0 else a
 
 
 def formation_setpoints(
