@@ -141,9 +141,14 @@ def outcome_of(cause: str | None) -> str:
 
 
 def empty_row(
-    campaign: Campaign, seed: int, index: int, controller: str, reference: str | None
+    campaign: Campaign,
+    seed: int,
+    index: int,
+    controller: str,
+    reference: str | None,
+    values: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """A row with the sample's key and parameters, no metrics, outcome not yet known."""
+    """A row with the sample's key and parameters (``values``: drawn already), no metrics."""
     row: dict[str, Any] = {
         "sample": index,
         "controller": controller,
@@ -151,7 +156,8 @@ def empty_row(
         "seed": seed,
         "flight_seed": Campaign.flight_seed(seed, index),
     }
-    for name, value in campaign.draw(seed, index).items():
+    drawn = campaign.draw(seed, index) if values is None else values
+    for name, value in drawn.items():
         row.update(parameter_columns(name, value))
     row.update(dict.fromkeys(METRIC_COLUMNS))
     row.update(outcome=None, outcome_t_s=None, cause=None, warnings="", wall_s=None)
@@ -165,10 +171,11 @@ def fly(
 
     Never raises for what a sample does: every failure is the row's outcome.
     """
-    row = empty_row(campaign, seed, index, controller, reference)
     wall0 = time.perf_counter()
+    values = campaign.draw(seed, index)
+    row = empty_row(campaign, seed, index, controller, reference, values)
     try:
-        mission = campaign.mission(campaign.draw(seed, index))
+        mission = campaign.mission(values)
         result = simulate(
             mission,
             controller,
