@@ -36,12 +36,19 @@ def _count(text: str) -> int:
     return n
 
 
+def _samples(text: str) -> int:
+    n = _count(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "campaign", help=f"built-in campaign ({', '.join(builtin_campaigns())}) or TOML path"
     )
     parser.add_argument(
-        "--samples", type=_count, default=None, help="sampled worlds (default: the file's)"
+        "--samples", type=_samples, default=None, help="sampled worlds (default: the file's)"
     )
     parser.add_argument(
         "--seed", type=_count, default=None, help="campaign seed (default: the file's)"

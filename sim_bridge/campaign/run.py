@@ -76,7 +76,11 @@ def run_campaign(
     wall0 = time.perf_counter()
     finished = False
     memory: dict[str, float] = {}
-    eng = open_engine(workers, scheduler) if engine is None else engine
+    try:
+        eng = open_engine(workers, scheduler) if engine is None else engine
+    except BaseException:
+        store.close(finished=False)
+        raise
     try:
         with _Progress(progress, total, resumed, eng.name) as bar:
             for row in eng.run(campaign, todo):

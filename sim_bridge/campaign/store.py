@@ -125,10 +125,11 @@ class ResultStore:
                 f"{out} holds a campaign's results already: --resume continues it, or choose "
                 "another --out",
             )
+        self._made = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
         if there:
             self._load()
-        self._journal = open(self.journal_path, "a", encoding="utf-8")  # noqa: SIM115
+        self._journal: Any = None  # opened with the first row
         self._dirty = False
         self._last_flush = time.monotonic()
 
@@ -169,6 +170,8 @@ class ResultStore:
     def add(self, row: dict[str, Any]) -> None:
         """Keep one finished row (journal at once, Parquet within :data:`FLUSH_S`)."""
         row = _clean(row)
+        if self._journal is None:
+            self._journal = open(self.journal_path, "a", encoding="utf-8")  # noqa: SIM115
         if self._journal.tell() == 0:
             self._journal.write(json.dumps({"meta": {k: self.meta[k] for k in _IDENTITY}}) + "\n")
         self._journal.write(json.dumps(row) + "\n")
@@ -197,9 +200,20 @@ class ResultStore:
         self._last_flush = time.monotonic()
 
     def close(self, *, finished: bool) -> None:
-        """Write the Parquet file; a ``finished`` campaign removes its journal."""
+        """Write the Parquet file; a ``finished`` campaign removes its journal.
+
+        A run that kept no row and found none leaves nothing behind (not even ``out``).
+        """
+        if not self.rows and not finished:
+            if self._journal is not None:
+                self._journal.close()
+                self.journal_path.unlink(missing_ok=True)
+            if self._made:
+                self.out.rmdir()
+            return
         if self._dirty or not self.path.exists():
             self.flush()
-        self._journal.close()
+        if self._journal is not None:
+            self._journal.close()
         if finished:
             self.journal_path.unlink(missing_ok=True)
