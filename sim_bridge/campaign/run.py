@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -138,7 +139,8 @@ class _Progress:
             TimeElapsedColumn(),
             TextColumn("ETA"),
             TimeRemainingColumn(),
-            console=Console(stderr=True),
+            # (a log, not a terminal: wide enough for one readable line)
+            console=Console(stderr=True, width=None if sys.stderr.isatty() else 140),
         )
         self.task = self.bar.add_task(f"flights on {where}", total=total, completed=done, failed=0)
 

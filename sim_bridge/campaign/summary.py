@@ -47,6 +47,11 @@ class Metric:
     columns: tuple[str, ...]  #: the row's columns (several: the largest)
     never_is_inf: bool = False  #: ``None`` on a completed flight: it never happened
 
+    @property
+    def plain(self) -> str:
+        """The label without Markdown's escapes (for figures)."""
+        return self.label.replace("\\|", "|")
+
     def value(self, row: dict[str, Any]) -> float:
         vals = [row.get(c) for c in self.columns]
         if any(v is None for v in vals):
@@ -360,8 +365,8 @@ def _figures(
             x = x[np.isfinite(x)]
             if n and x.size:
                 ax.step(x, np.arange(1, x.size + 1) / n, where="post", label=label(k))
-        ax.set_xlabel(f"{m.label} ({m.unit})")
-        ax.set_ylabel("share of flights (failed and never: not reached)")
+        ax.set_xlabel(f"{m.plain} ({m.unit})")
+        ax.set_ylabel("share of flights (failed or never: not reached)")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
@@ -384,7 +389,7 @@ def _figures(
             if pts:
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], ".", alpha=0.5, label=label(k))
         ax.set_xlabel(col)
-        ax.set_ylabel(f"{m.label} ({m.unit})")
+        ax.set_ylabel(f"{m.plain} ({m.unit})")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend()
