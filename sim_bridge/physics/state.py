@@ -64,9 +64,13 @@ def unit_quat(value: ArrayLike, what: str) -> Quat:
             a = a.reshape(-1)
     except (TypeError, ValueError) as exc:
         raise WorldStateError(f"{what}: not a numeric quaternion ({exc})") from None
-    if a.shape != (4,) or not np.isfinite(a).all():
+    if a.shape != (4,):
         raise WorldStateError(f"{what}: expected 4 finite numbers (w, x, y, z), got {value!r}")
-    n = math.sqrt(a.dot(a))  # np.linalg.norm(a), without its checks (twice per control tick)
+    w, x, y, z = a.tolist()
+    if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise WorldStateError(f"{what}: expected 4 finite numbers (w, x, y, z), got {value!r}")
+    # np.linalg.norm(a) without its checks: this runs twice per control tick
+    n = math.sqrt(a.dot(a))
     if n < 1e-6:
         raise WorldStateError(f"{what}: quaternion has zero norm")
-    return float(a[0] / n), float(a[1] / n), float(a[2] / n), float(a[3] / n)
+    return w / n, x / n, y / n, z / n
