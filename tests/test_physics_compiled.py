@@ -127,7 +127,8 @@ def test_the_kernel_knows_every_setting_of_the_configuration():
     # world to the slow path silently: add it to KNOWN_FIELDS once the kernel has it.
     cfg = WorldConfig()
     assert supported(cfg) is None
-    for obj in (cfg, cfg.vehicles[0], cfg.cargo, cfg.cables[0], cfg.drag, cfg.wind):
+    parts = (cfg.vehicles[0], cfg.cargo, cfg.cables[0], cfg.drag, cfg.wind, cfg.ground)
+    for obj in (cfg, *parts, cfg.inner_loop, cfg.motors):
         names = {f.name for f in dataclasses.fields(obj)}
         assert names <= KNOWN_FIELDS[type(obj).__name__]
 
