@@ -3,8 +3,8 @@
 One process, no I/O on the loop: the controller runs at the mission's control
 rate with a zero-order hold on its setpoints, the world at its physics rate
 (1 kHz by default) with both vehicles' inner loops. Measurements carry the
-mission's ``[sensors]`` noise (seeded). Prints the paper's Table I and the transport
-metrics beyond it (arrival, tracking along the reference, tensions, tilt, effort).
+mission's ``[sensors]`` errors (seeded noise, bias, latency). Prints the paper's Table I
+and the transport metrics beyond it (arrival, tracking along the reference, tensions, tilt, effort).
 
 The controller follows the mission's ``[reference]`` (``--reference NAME`` picks another
 kind), planned and checked against the limits before the flight (``[limits]``'s
@@ -47,8 +47,8 @@ from groundstation.core.setpoint import formation_setpoints
 from groundstation.errors import ControllerError
 from groundstation.flight.config import FlightConfig, LimitsConfig
 from groundstation.missions import Mission, load_mission, mission_reference
-from sim_bridge.physics import World
-from sim_bridge.plant import make_world, sensor_noise, start_swing
+from sim_bridge.physics import VehicleState, World
+from sim_bridge.plant import SensorNoise, make_world, sensor_noise, start_swing
 from twinlift.errors import TwinLiftError
 
 __all__ = ["Outcome", "SimulationResult", "simulate", "start_swing"]
@@ -130,11 +130,15 @@ def simulate(
     seed: int | None = None,
     *,
     reference: Reference | str | None = None,
+    wall_limit_s: float | None = None,
 ) -> SimulationResult:
     """Fly ``mission`` with the named controller against the physics world.
 
     Parameters
     ----------
+    wall_limit_s
+        End the run, failed with the cause ``timeout: ...``, once it has taken this many
+        seconds of wall-clock time (``None``: no limit).
     reference
         What the controller follows: a reference, the name of a kind of the mission's
         ``[reference]`` (``step``, ``smooth``, ``shaped``, ``waypoints``), or ``None`` for
@@ -166,6 +170,7 @@ def simulate(
     rng = np.random.default_rng([noise.seed if seed is None else seed, 1])
 
     period = 1.0 / mission.control.rate_hz
+    sensors = _Sensors(noise, rng, period)
     n_ticks = int(round(duration / period)) + 1
     t_log = np.empty(n_ticks)
     xi_log = np.empty((n_ticks, 2, 3))
@@ -189,21 +194,12 @@ def simulate(
         try:
             v = world.vehicles
             theta, theta_rate = world.swing_angle()
-            pos_noise = rng.normal(0.0, noise.position_m, 6) if noise.position_m else np.zeros(6)
-            vel_noise = (
-                rng.normal(0.0, noise.velocity_mps, 6) if noise.velocity_mps else np.zeros(6)
-            )
-            th_noise = math.radians(noise.swing_angle_deg) * rng.standard_normal()
-            rate_noise = math.radians(noise.swing_rate_dps) * rng.standard_normal()
-            state = SystemState.from_arrays(
-                np.asarray(v[0].position) + pos_noise[:3],
-                np.asarray(v[1].position) + pos_noise[3:],
-                np.asarray(v[0].velocity) + vel_noise[:3],
-                np.asarray(v[1].velocity) + vel_noise[3:],
-                theta + th_noise,
-                theta_rate + rate_noise,
-            )
-            failure = watch.check(t, world, theta)
+            state = sensors.measure(v[0], v[1], theta, theta_rate)
+            failure = watch.check(t, world, theta, v)
+            late = wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s
+            if failure is None and late:
+                watch.fail(t, f"timeout: wall-clock limit of {wall_limit_s:g} s reached")
+                failure = watch.failure
             if failure is not None:
                 k_end = k
                 break
@@ -283,12 +279,86 @@ def simulate(
     )
 
 
+_BLOCK = 256  # control ticks of sensor noise drawn at once
+_ZEROS = np.zeros(6)
+
+
+class _Sensors:
+    """What the controller is told at each tick: the truth, delayed, biased and noisy.
+
+    ``[sensors]`` (:class:`~sim_bridge.plant.SensorNoise`): every measurement is
+    ``latency_s`` old (interpolated between control ticks; the first tick's truth until
+    the record is that long), plus a constant bias, plus fresh noise each tick.
+    """
+
+    def __init__(self, noise: SensorNoise, rng: np.random.Generator, period: float) -> None:
+        self.noise = noise
+        self.rng = rng
+        lag = noise.latency_s / period
+        self.lag_ticks = int(math.floor(lag))
+        self.lag_frac = lag - self.lag_ticks
+        self.delayed = noise.latency_s > 0.0
+        self.history: list[np.ndarray] = []
+        self.bias = np.asarray(noise.position_bias_m, dtype=float)
+        self.swing_bias = math.radians(noise.swing_angle_bias_deg)
+        # Each tick draws: 6 position noises (if any), 6 velocity noises (if any), the
+        # swing angle's and the swing rate's.
+        self.n_pos = 6 if noise.position_m else 0
+        self.n_vel = 6 if noise.velocity_mps else 0
+        self.scale = np.array(
+            [noise.position_m] * self.n_pos
+            + [noise.velocity_mps] * self.n_vel
+            + [math.radians(noise.swing_angle_deg), math.radians(noise.swing_rate_dps)]
+        )
+        self.block = np.zeros((0, self.scale.size))
+        self.drawn = 0
+
+    def measure(
+        self, v1: VehicleState, v2: VehicleState, theta: float, theta_rate: float
+    ) -> SystemState:
+        p1, p2, u1, u2 = v1.position, v2.position, v1.velocity, v2.velocity
+        if self.delayed:
+            now = np.concatenate([p1, p2, u1, u2, [theta, theta_rate]])
+            self.history.append(now)
+            k = len(self.history) - 1
+            a = self.history[max(k - self.lag_ticks, 0)]
+            b = self.history[max(k - self.lag_ticks - 1, 0)]
+            old = a + self.lag_frac * (b - a)
+            p1, p2, u1, u2 = old[0:3], old[3:6], old[6:9], old[9:12]
+            theta, theta_rate = float(old[12]), float(old[13])
+        k = self.drawn
+        if k == len(self.block):
+            # Noise for _BLOCK ticks at once: the same numbers, in the same order, as
+            # drawing each tick's (rng.normal(0, s, n) is s times n standard normals).
+            self.block = self.rng.standard_normal((_BLOCK, self.scale.size)) * self.scale
+            k = 0
+        z = self.block[k]
+        self.drawn = k + 1
+        m = self.n_pos
+        pos_noise = z[:6] if m else _ZEROS
+        vel_noise = z[m : m + 6] if self.n_vel else _ZEROS
+        bias = self.bias
+        return SystemState(
+            p1 + bias[:3] + pos_noise[:3],
+            p2 + bias[3:] + pos_noise[3:6],
+            u1 + vel_noise[:3],
+            u2 + vel_noise[3:6],
+            float(theta + self.swing_bias + z[-2]),
+            float(theta_rate + z[-1]),
+        )
+
+
 class _Watch:
     """What ends a run, and what only deserves a warning (module docstring)."""
 
     def __init__(self, mission: Mission, limits: LimitsConfig) -> None:
         self.limits = limits
         self.target = np.concatenate([mission.target.xi1, mission.target.xi2])
+        self.target_list: list[float] = self.target.tolist()
+        self.fence = (
+            [float(x) for x in limits.geofence_min],
+            [float(x) for x in limits.geofence_max],
+        )
         self.airborne = not mission.start.on_ground
         self.failure: tuple[float, str] | None = None
         # warnings: first time and how long, per condition
@@ -304,13 +374,23 @@ class _Watch:
         self.first.setdefault(key, t)
         self.count[key] = self.count.get(key, 0) + 1
 
-    def check(self, t: float, world: World, theta: float) -> tuple[float, str] | None:
-        """The failure at this tick, if any (warnings are only counted)."""
-        v = world.vehicles
-        pos = np.concatenate([np.asarray(v[0].position), np.asarray(v[1].position)])
-        if not np.all(np.isfinite(pos)) or not math.isfinite(theta):
+    def check(
+        self,
+        t: float,
+        world: World,
+        theta: float,
+        vehicles: tuple[VehicleState, VehicleState] | None = None,
+    ) -> tuple[float, str] | None:
+        """The failure at this tick, if any (warnings are only counted).
+
+        ``vehicles``: the world's snapshot of this tick, if the caller has it already.
+        Scalar math: this runs at every control tick.
+        """
+        v = world.vehicles if vehicles is None else vehicles
+        pos = v[0].position.tolist() + v[1].position.tolist()
+        if not all(math.isfinite(x) for x in pos) or not math.isfinite(theta):
             self.fail(t, "diverged: the state is not finite")
-        elif float(np.abs(pos - self.target).max()) > DIVERGED_M:
+        elif max(abs(a - b) for a, b in zip(pos, self.target_list, strict=True)) > DIVERGED_M:
             self.fail(t, f"diverged: a vehicle is more than {DIVERGED_M:g} m from its target")
         else:
             on = [v[0].on_ground, v[1].on_ground]
@@ -326,16 +406,15 @@ class _Watch:
                     f"limit: swing {math.degrees(theta):.1f} deg beyond limits.max_swing_deg "
                     f"{lim.max_swing_deg:g}",
                 )
+            lo, hi = self.fence
             for i in (0, 1):
                 p = pos[3 * i : 3 * i + 3]
-                if self.failure is None and (
-                    np.any(p < np.asarray(lim.geofence_min))
-                    or np.any(p > np.asarray(lim.geofence_max))
-                ):
+                outside = any(p[j] < lo[j] or p[j] > hi[j] for j in range(3))
+                if self.failure is None and outside:
                     self.fail(
                         t, f"limit: vehicle {i + 1} left the geofence at {np.round(p, 2).tolist()}"
                     )
-            if world.cargo.on_ground:
+            if world.ground_forces[2] > 0.0:  # the cargo on the ground
                 self._warn("the cargo rests on the ground", t)
             # (at t = 0 nothing has pulled yet: the world reports no tension)
             if self.airborne and not any(on) and t > 0.0:
