@@ -18,13 +18,13 @@ from numpy.typing import NDArray
 
 from sim_bridge.physics import kernel as K  # noqa: N812 - the layout's constants, K.P_DT
 from sim_bridge.physics.config import WorldConfig
-from sim_bridge.physics.errors import WorldDivergedError
+from sim_bridge.physics.errors import WorldDivergedError, WorldStateError
 from sim_bridge.physics.wind import _BLOCK
 
 if TYPE_CHECKING:
     from sim_bridge.physics.world import World
 
-__all__ = ["CompiledSteps", "supported"]
+__all__ = ["CompiledSteps", "compiled_steps", "supported"]
 
 #: The settings the kernel implements, per configuration class. A setting added later
 #: (a new drag model, say) keeps the compiled path while it has its default value and
@@ -91,6 +91,22 @@ def supported(config: WorldConfig) -> str | None:
         return None
 
     return walk(config, "world")
+
+
+def compiled_steps(config: WorldConfig, engine: str) -> CompiledSteps | None:
+    """The compiled steps for a world of ``config`` under ``engine`` (``None``: Python steps).
+
+    ``compiled`` insists: :class:`WorldStateError` saying why it cannot.
+    """
+    if engine == "python":
+        return None
+    why = supported(config)
+    fn = K.compiled_advance() if why is None else None
+    if fn is not None:
+        return CompiledSteps(fn)
+    if engine == "compiled":
+        raise WorldStateError("engine 'compiled': " + (why or "numba is not installed"))
+    return None
 
 
 class CompiledSteps:

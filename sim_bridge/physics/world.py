@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sim_bridge.physics import equilibrium, kernel
-from sim_bridge.physics.compiled import CompiledSteps, supported
+from sim_bridge.physics.compiled import CompiledSteps, compiled_steps
 from sim_bridge.physics.config import WorldConfig
 from sim_bridge.physics.errors import WorldDivergedError, WorldStateError
 from sim_bridge.physics.quadrotor import Quadrotor
@@ -70,6 +70,17 @@ def engine_name() -> str:
 
 
 _DEFAULT_START = ((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0))
+
+
+def _quadrotors(cfg: WorldConfig) -> tuple[Quadrotor, Quadrotor]:
+    # Each vehicle hovers carrying its own weight and half the cargo's: the rotor speed its
+    # rotor-drag coefficients are given at (config).
+    share = 0.5 * cfg.cargo.mass * cfg.g
+    v0, v1 = (
+        Quadrotor(v, cfg.inner_loop, cfg.motors, cfg.drag, cfg.g, cfg.dt, v.mass * cfg.g + share)
+        for v in cfg.vehicles
+    )
+    return v0, v1
 
 
 class World:
@@ -107,13 +118,7 @@ class World:
         self._drag_on = d.enabled
         self._half_rho_cda_cargo = 0.5 * d.air_density * d.cargo_cd_area
         self._cargo_linear_drag = d.cargo_linear_drag
-        # Each vehicle hovers carrying its own weight and half the cargo's: the rotor speed
-        # its rotor-drag coefficients are given at (config).
-        share = 0.5 * cfg.cargo.mass * cfg.g
-        self._quads = tuple(
-            Quadrotor(v, cfg.inner_loop, cfg.motors, d, cfg.g, cfg.dt, v.mass * cfg.g + share)
-            for v in vs
-        )
+        self._quads = _quadrotors(cfg)
         self._solver = ConstraintSolver(
             self._len,
             equilibrium.rest_heights(cfg),
@@ -406,14 +411,7 @@ class World:
 
     def _compiled_steps(self) -> CompiledSteps | None:
         if self._compiled is None:
-            self._compiled = False
-            if self._engine != "python":
-                why = supported(self.config)
-                fn = kernel.compiled_advance() if why is None else None
-                if fn is not None:
-                    self._compiled = CompiledSteps(fn)
-                elif self._engine == "compiled":
-                    raise WorldStateError("engine 'compiled': " + (why or "numba is not installed"))
+            self._compiled = compiled_steps(self.config, self._engine) or False
         return self._compiled if isinstance(self._compiled, CompiledSteps) else None
 
     def step(self) -> None:
