@@ -3,10 +3,13 @@
 For each flight (one per controller; ``--controller both`` flies two in
 sequence on fresh stacks) the supervisor starts, on loopback and free ports:
 
-1. the MQTT broker (mosquitto if installed, else the embedded amqtt;
-   ``swing_sensor.broker``);
+1. the MQTT broker (mosquitto if installed, with a password per identity, the ACL and
+   TLS, as ``deploy/groundstation`` configures it; else the embedded amqtt, anonymous:
+   ``swing_sensor.broker``, :mod:`sim_bridge.stack_security`);
 2. one ``onboard router`` per vehicle, when the ``onboard`` package is there
-   (ground station <-> router <-> emulator, as on the real vehicles);
+   (ground station <-> router <-> emulator, as on the real vehicles), signing the WiFi
+   hop with a key per vehicle made in the working directory (``--insecure``: none); the
+   flight app starts the ground station's end of each hop itself, as ``fly`` does;
 3. ``sim-bridge run MISSION`` (waits for its IMU pty line and ``sim-bridge: ready``);
 4. ``swing-sensor calibrate`` with the cargo at rest, then ``swing-sensor run``
    on the emulated IMU's pseudo-terminal;
@@ -88,6 +91,8 @@ class EmulatedStack:
         (for QGroundControl, MAVProxy or a test observer).
     calibrate_s
         Averaging time of the swing sensor's calibration (cargo at rest).
+    insecure
+        Run every router without MAVLink signing (said loudly).
     """
 
     def __init__(
@@ -99,7 +104,10 @@ class EmulatedStack:
         mirror_base_port: int | None = None,
         calibrate_s: float = 1.0,
         start_timeout_s: float = 30.0,
+        insecure: bool = False,
     ) -> None:
+        from sim_bridge.stack_security import StackSecurity
+
         self.mission = mission
         self.workdir = Path(workdir)
         self.routers = routers and _have_module("onboard.router")
@@ -110,6 +118,8 @@ class EmulatedStack:
         self.broker: Broker | None = None
         self.mission_path: Path | None = None
         self.imu_pty: str | None = None
+        #: Keys and broker credentials (signing unless ``insecure``).
+        self.security = StackSecurity(self.workdir, insecure=insecure)
 
     def _spawn(self, name: str, argv: Sequence[str], essential: bool = True) -> ChildProcess:
         child = ChildProcess(name, argv, essential=essential)
@@ -118,10 +128,11 @@ class EmulatedStack:
 
     def start(self) -> EmulatedStack:
         """Start everything and write the derived mission; :class:`SimError` on failure."""
-        from swing_sensor.broker import Broker
-
         self.workdir.mkdir(parents=True, exist_ok=True)
-        broker = self.broker = Broker().start()
+        sec = self.security
+        sec.make_keys()
+        broker = self.broker = sec.start_broker()
+        # With routers: where each vehicle's router sends, the ground station's routers listen.
         gs_ports = [free_udp_port(), free_udp_port()]
         truth_port = free_udp_port()
         fc_ports = list(gs_ports)
@@ -139,9 +150,9 @@ class EmulatedStack:
                     f"router{i + 1}",
                     "--sysid",
                     str(i + 1),
-                    # Unsigned until the ground station runs its own signing routers
-                    # (issue 12): the router refuses to start without a choice.
-                    "--insecure",
+                    "--status-interval",
+                    "1",
+                    *sec.router_signing(i),
                 ]
                 if self.mirror_base_port is not None:
                     argv += ["--gcs", f"udpout:127.0.0.1:{self.mirror_base_port + i}"]
@@ -153,8 +164,9 @@ class EmulatedStack:
             {
                 "links": {
                     "vehicles": [f"udpin://127.0.0.1:{p}" for p in gs_ports],
-                    "mqtt": broker.url,
+                    "ground_routers": self.routers,
                     "truth": f"udp://127.0.0.1:{truth_port}",
+                    **sec.links(),
                 },
                 "emulator": {
                     "vehicle1": {"gcs_host": "127.0.0.1", "gcs_port": fc_ports[0]},
@@ -209,6 +221,7 @@ class EmulatedStack:
                 self.imu_pty,
                 "--broker",
                 broker.url,
+                *sec.sensor_options(),
             ],
             essential=False,
         )
@@ -277,6 +290,7 @@ async def fly_emulated(
     mirror_base_port: int | None = None,
     on_runner: Callable[[MissionRunner, EmulatedStack], None] | None = None,
     realtime_priority: int | None = None,
+    insecure: bool = False,
 ) -> FlightResult:
     """Start the stack, fly ``mission`` with ``controller``, tear down; returns the FlightResult.
 
@@ -301,7 +315,11 @@ async def fly_emulated(
             loop.add_signal_handler(sig, on_signal, sig)
         try:
             stack = EmulatedStack(
-                mission, Path(tmp), routers=routers, mirror_base_port=mirror_base_port
+                mission,
+                Path(tmp),
+                routers=routers,
+                mirror_base_port=mirror_base_port,
+                insecure=insecure,
             )
             try:
                 # Starting blocks (it waits for ready lines): a worker thread keeps signals served.
@@ -313,7 +331,7 @@ async def fly_emulated(
                 pids = ", ".join(f"{c.name} {c.pid}" for c in stack.children)
                 print(
                     f"groundstation sim: stack up ({stack.broker.kind} broker {stack.broker.url}; "
-                    f"{pids}; imu {stack.imu_pty})",
+                    f"{pids}; imu {stack.imu_pty}; {stack.security.describe()})",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -358,6 +376,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-routers", action="store_true", help="connect straight to the emulator"
     )
     parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no MAVLink signing: every router runs --insecure (shown and logged)",
+    )
+    parser.add_argument(
         "--mirror-base-port",
         type=int,
         metavar="PORT",
@@ -394,6 +417,7 @@ def run(args: argparse.Namespace) -> int:
                     routers=not args.no_routers,
                     mirror_base_port=args.mirror_base_port,
                     realtime_priority=args.realtime_priority,
+                    insecure=args.insecure,
                 )
             )
         except (SimError, ChildProcessError) as e:

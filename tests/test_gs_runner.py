@@ -51,11 +51,24 @@ LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 PARAMS = {"MPC_THR_HOVER": 0.5, "THR_MDL_FAC": 0.3, "COM_OF_LOSS_T": 0.5}
 
 
+class FakeMessages:
+    """A vehicle's STATUSTEXT and NAMED_VALUE_INT (as VehicleMessages), none unless put there."""
+
+    def __init__(self) -> None:
+        self.texts: deque = deque()
+        self.named: deque = deque()
+        self.last_texts: deque = deque(maxlen=8)
+        self.last_trip_text_t: float | None = None
+
+
 class FakeVehicle:
     """Heartbeat status plus a position the fake loop moves; commands act at once."""
 
     def __init__(self, index: int, position, *, landed: str, params: dict[str, float]) -> None:
         self.index = index
+        self.system_id = index + 1
+        self.messages = FakeMessages()
+        self.implausible: deque = deque()
         self.status = VehicleStatus(
             connected=True,
             health_ok=True,
@@ -117,7 +130,14 @@ class FakeSwing:
     """A calibrated swing sensor whose newest sample is always fresh (cargo at rest)."""
 
     calibrated = True
+    secure = True
     disconnects = reconnects = bad_payloads = 0
+
+    def health(self) -> dict[str, Any]:
+        return {"counts": {}}
+
+    def describe(self) -> str:
+        return "fake broker"
 
     def __init__(self) -> None:
         self.quality_counts: dict[str, int] = {"ok": 1}

@@ -97,6 +97,13 @@ def example_messages() -> dict[str, dict]:
             "target_xi1": [1.0, -0.7, 1.8],
             "target_xi2": [1.4, 0.6, 1.8],
         },
+        "/link/health": {
+            "signing": "on",
+            "vehicles": [{"vehicle": 1, "loss_down": 0.01}, {"vehicle": 2, "loss_down": None}],
+            "ground_routers": [{"name": "gs-q1", "alive": True}],
+            "degraded": None,
+            "swing": {"counts": {"accepted": 10}, "clock_settled": True},
+        },
         "/truth": {
             "t_sim_s": 3.0,
             "xi1": _vec(3),

@@ -34,6 +34,7 @@ __all__ = [
     "print_result",
     "add_realtime_argument",
     "with_realtime",
+    "with_insecure",
     "add_arguments",
     "run",
 ]
@@ -94,6 +95,27 @@ def with_realtime(config: FlightConfig, priority: int | None) -> FlightConfig:
     )
 
 
+def with_insecure(config: FlightConfig, insecure: bool) -> FlightConfig:
+    """``config`` flying without signing if ``insecure``; either way, checked that it can fly.
+
+    Signing is on by default: without ``--insecure`` the mission's ``[links]`` must name a
+    key file per vehicle (present, mode 0600, a key).
+
+    Raises
+    ------
+    FlightConfigError
+        Naming ``links.keys`` (or ``links.keys[i]``) and what is wrong.
+    """
+    if insecure:
+        config = dataclasses.replace(
+            config, links=dataclasses.replace(config.links, insecure=True, keys=None)
+        )
+    problem = config.links.signing_problem()
+    if problem is not None:
+        raise problem
+    return config
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation fly``."""
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
@@ -101,6 +123,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-dir", default="logs", help="directory of the flight log (MCAP)")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument("--json", action="store_true", help="print the result and Table I as JSON")
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no MAVLink signing: the ground routers run --insecure (shown and logged; "
+        "the vehicles' routers must run --insecure too)",
+    )
     add_realtime_argument(parser)
 
 
@@ -170,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
         mission = load_mission(args.mission)
         config = FlightConfig.from_raw(mission.raw, mission.source)
         config = with_realtime(config, args.realtime_priority)
+        config = with_insecure(config, args.insecure)
     except (MissionError, FlightConfigError) as e:
         print(f"groundstation fly: {e}", file=sys.stderr)
         return 2

@@ -39,8 +39,9 @@ Vec = NDArray[np.float64]
 #: How severe each decision is: the most severe candidate wins.
 SEVERITY: dict[PolicyAction, int] = {
     PolicyAction.CONTINUE: 0,
-    PolicyAction.HOVER: 1,
-    PolicyAction.ABORT: 2,
+    PolicyAction.RESUME: 1,  # holds, and the flight goes on once the links are back
+    PolicyAction.HOVER: 2,
+    PolicyAction.ABORT: 3,
 }
 
 

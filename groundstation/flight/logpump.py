@@ -32,6 +32,7 @@ from groundstation.flight.vehicle_link import (
     StatusEvent,
     VehicleStatus,
 )
+from groundstation.flight.vehicle_messages import VehicleMessages, severity_name
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.sink import LogSink
 
@@ -52,6 +53,9 @@ class RecordedVehicle(Protocol):
 
     @property
     def status_events(self) -> deque[StatusEvent]: ...
+
+    @property
+    def messages(self) -> VehicleMessages: ...
 
 
 class RecordedSwing(Protocol):
@@ -174,12 +178,33 @@ class LogPump:
                 message=f"vehicle {i + 1} {ev.name}: {ev.value}",
                 details={ev.name: ev.value},
             )
+        texts = v.messages.texts
+        while texts:
+            t = texts.popleft()
+            # The autopilot's refusals and failsafes, a router's watchdog or insecure warning.
+            self.record(
+                logschema.MISSION_EVENT_TOPIC,
+                {
+                    "event": EventKind.WARNING if t.severity <= 4 else EventKind.INFO,
+                    "phase": self.phase(),
+                    "message": f"vehicle {i + 1} {t.source}: {t.text}",
+                    "details": {
+                        "statustext": t.text,
+                        "source": t.source,
+                        "compid": t.compid,
+                        "severity": severity_name(t.severity),
+                    },
+                },
+                t.t_mono,
+            )
 
     def _drain_swing(self, sw: RecordedSwing) -> None:
         while sw.events:
             link = sw.events.popleft()
-            if link.change is LinkChange.DISCONNECTED:
+            if link.change in (LinkChange.DISCONNECTED, LinkChange.FAULT):
                 self.event(EventKind.FAULT, reason=f"swing sensor link: {link.message}")
+            elif link.change is LinkChange.DRIFT_EXCEEDED:
+                self.event(EventKind.WARNING, message=f"swing sensor link: {link.message}")
             else:
                 self.event(EventKind.INFO, message=f"swing sensor link: {link.message}")
         wall_minus_mono = time.time() - time.monotonic()
@@ -195,9 +220,11 @@ class LogPump:
                     "sensor_time_s": s.t,
                     "quality": s.quality,
                     "calibrated": s.quality != "uncalibrated",
-                    "age_s": (r.t_mono + wall_minus_mono) - s.t,
+                    # By arrival against the sensor's wall clock, and by the sensor clock model.
+                    "age_s": (r.arrival + wall_minus_mono) - s.t,
+                    "age_sensor_s": r.arrival - r.t_mono,
                 },
-                r.t_mono,
+                r.arrival,
             )
 
     # -- the drain task ------------------------------------------------------------------------

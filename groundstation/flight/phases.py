@@ -32,6 +32,8 @@ class Phase(StrEnum):
     ABORT = "abort"
     #: An interrupted flight ending in the autopilots' hold (the policy's ``hover``).
     HOVER_HOLD = "hover_hold"
+    #: Both vehicles hold through a lost link, to carry on once it is back (``resume``).
+    RECOVER = "recover"
 
 
 class EventKind(StrEnum):

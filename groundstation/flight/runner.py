@@ -39,8 +39,10 @@ from typing import Any, Protocol
 
 from groundstation.core.controllers import make_controller
 from groundstation.errors import TwinLiftError
-from groundstation.flight.config import FlightConfig, LinksConfig, PolicyAction
+from groundstation.flight.config import FlightConfig, LimitsConfig, LinksConfig, PolicyAction
 from groundstation.flight.errors import FlightError, PreflightError
+from groundstation.flight.ground_routers import GroundRouters
+from groundstation.flight.link_monitor import LinkMonitor, MonitoredSwing, MonitoredVehicle
 from groundstation.flight.logpump import LogPump, RecordedSwing, RecordedVehicle
 from groundstation.flight.loop import ControlLoop, LoopStats, SwingLike, VehicleLike
 from groundstation.flight.phases import EventKind, FlightState, Outcome, Phase
@@ -53,6 +55,7 @@ from groundstation.flight.preflight import (
 from groundstation.flight.realtime import realtime_priority, short_gil_switch
 from groundstation.flight.sequencer import FlightVehicle, PhaseSequencer, StopFlight
 from groundstation.flight.truth import listen_for_truth, truth_message
+from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.recorder import FlightRecorder
@@ -70,11 +73,13 @@ __all__ = [
 ]
 
 
-class RunnerVehicle(VehicleLike, FlightVehicle, PreflightVehicle, RecordedVehicle, Protocol):
+class RunnerVehicle(
+    VehicleLike, FlightVehicle, PreflightVehicle, RecordedVehicle, MonitoredVehicle, Protocol
+):
     """Everything the flight's parts need of one vehicle link."""
 
 
-class RunnerSwing(SwingLike, PreflightSwing, RecordedSwing, Protocol):
+class RunnerSwing(SwingLike, PreflightSwing, RecordedSwing, MonitoredSwing, Protocol):
     """Everything the flight's parts need of the swing link, and its health for the log."""
 
     @property
@@ -98,22 +103,48 @@ LinksOpener = Callable[[], contextlib.AbstractAsyncContextManager[FlightLinks]]
 
 @contextlib.asynccontextmanager
 async def open_links(
-    links: LinksConfig, telemetry_rate_hz: float, should_stop: Callable[[], str | None]
+    links: LinksConfig,
+    telemetry_rate_hz: float,
+    should_stop: Callable[[], str | None],
+    *,
+    limits: LimitsConfig | None = None,
+    on_routers: Callable[[GroundRouters], None] | None = None,
 ) -> AsyncIterator[FlightLinks]:
-    """MAVSDK to both vehicles and MQTT to the swing sensor, as ``links`` says."""
+    """The ground routers (``links.ground_routers``), MAVSDK to both vehicles, MQTT to the sensor.
+
+    ``on_routers(routers)`` is called once the ground routers are up (the runner
+    monitors them). Signing is on unless ``links.insecure``: without key files the
+    routers are refused before anything starts (a :class:`FlightConfigError`).
+    """
     from groundstation.flight.swing_link import SwingLink
     from groundstation.flight.vehicle_link import VehicleLinks
 
-    async with (
-        VehicleLinks(
-            links.vehicles,
-            links.system_ids,
-            timeout_s=links.connect_timeout_s,
-            telemetry_rate_hz=telemetry_rate_hz,
-            should_stop=should_stop,
-        ) as vehicles,
-        SwingLink(links.mqtt, client_id=f"groundstation-{time.monotonic_ns()}") as swing,
-    ):
+    limits = limits or LimitsConfig()
+    async with contextlib.AsyncExitStack() as stack:
+        urls = list(links.vehicles)
+        if links.ground_routers:
+            routers = await stack.enter_async_context(GroundRouters(links))
+            if on_routers is not None:
+                on_routers(routers)
+            urls = routers.mavsdk_urls
+        vehicles = await stack.enter_async_context(
+            VehicleLinks(
+                urls,
+                links.system_ids,
+                timeout_s=links.connect_timeout_s,
+                telemetry_rate_hz=telemetry_rate_hz,
+                should_stop=should_stop,
+                max_speed_mps=limits.max_speed_mps,
+                max_accel_mps2=limits.max_accel_mps2,
+            )
+        )
+        swing = await stack.enter_async_context(
+            SwingLink(
+                links.broker_address(),
+                client_id=f"groundstation-{time.monotonic_ns()}",
+                max_age_s=limits.swing_max_age_s,
+            )
+        )
         yield vehicles, swing
 
 
@@ -178,9 +209,17 @@ class MissionRunner:
         self.state = FlightState()
         self._open_links: LinksOpener = links or (
             lambda: open_links(
-                self.config.links, mission.control.rate_hz, lambda: self.state.stop_requested
+                self.config.links,
+                mission.control.rate_hz,
+                lambda: self.state.stop_requested,
+                limits=self.config.limits,
+                on_routers=self._routers_up,
             )
         )
+        #: The ground routers (once up; None without them or with fake links).
+        self.routers: GroundRouters | None = None
+        #: Both hops and the swing link, live and in the log (once the links are up).
+        self.monitor: LinkMonitor | None = None
         #: The flight's log pump (from :meth:`run` on).
         self.log: LogPump | None = None
         #: The control loop (once offboard starts).
@@ -198,6 +237,16 @@ class MissionRunner:
     def phases(self) -> list[Phase]:
         """The phases entered so far."""
         return self.state.phases
+
+    def _routers_up(self, routers: GroundRouters) -> None:
+        self.routers = routers
+
+    def signing(self) -> str:
+        """How the WiFi hops are signed, in words (the view and the log say it)."""
+        links = self.config.links
+        if not links.ground_routers:
+            return "unknown (no ground routers: MAVSDK connects to the vehicles itself)"
+        return "OFF (--insecure)" if links.insecure else "on"
 
     def request_stop(self, reason: str = "operator stop (Ctrl-C)") -> None:
         """Ask the flight to end safely (signal handlers call this)."""
@@ -220,6 +269,12 @@ class MissionRunner:
             target=loop.target if loop is not None else None,
             transport_t0=seq.transport_t0 if seq is not None else None,
             modes=[v.status.flight_mode.name for v in self._vehicles] or ("?", "?"),
+            links=self.monitor.summary() if self.monitor is not None else "",
+            texts=[
+                f"v{v.index + 1} {t.source}: {t.text}"
+                for v in self._vehicles
+                for t in list(v.messages.last_texts)[-1:]
+            ],
         )
 
     # -- wiring -------------------------------------------------------------------------------
@@ -304,10 +359,17 @@ class MissionRunner:
         self._vehicles = vehicles
         log.attach(vehicles, swing)
         log.start()
-        view = asyncio.create_task(LiveView(self.snapshot).run()) if self.show_view else None
         m, config = self.mission, self.config
+        monitor = self.monitor = self._start_monitor(log, vehicles, swing)
+        view = asyncio.create_task(LiveView(self.snapshot).run()) if self.show_view else None
         seq = self.sequencer = PhaseSequencer(
-            m, config, vehicles, log, self.state, self._make_loop(vehicles, swing, log)
+            m,
+            config,
+            vehicles,
+            log,
+            self.state,
+            self._make_loop(vehicles, swing, log),
+            watch=VehicleWatch(config.policy, tripped=monitor.tripped, link=monitor.decision),
         )
         pre = self.preflight = Preflight(
             m, config.flight, vehicles, swing, log, lambda: self.state.stop_requested
@@ -336,14 +398,42 @@ class MissionRunner:
                 view.cancel()
                 with contextlib.suppress(BaseException):
                     await view
+            await monitor.stop()
             await log.stop()
             log.event(
                 EventKind.END,
                 message=f"{outcome}: {reason}" if reason else outcome,
-                details=self._health(log, swing),
+                details={**self._health(log, swing), "links": monitor.snapshot(time.monotonic())},
             )
             log.drain()
         return outcome, reason
+
+    def _start_monitor(
+        self, log: LogPump, vehicles: Sequence[RunnerVehicle], swing: RunnerSwing
+    ) -> LinkMonitor:
+        """Say how the links are secured (a warning when they are not); watch them."""
+        signing = self.signing()
+        routers = self.routers
+        insecure = signing != "on" or not swing.secure
+        log.event(
+            EventKind.WARNING if insecure else EventKind.INFO,
+            message=f"links: MAVLink signing {signing}"
+            + (f"; {routers.describe()}" if routers is not None else "")
+            + f"; swing sensor broker {swing.describe()}",
+            details={"signing": signing, "mqtt_secure": swing.secure},
+        )
+        monitor = LinkMonitor(
+            vehicles,
+            swing,
+            routers,
+            self.config.limits,
+            self.config.policy,
+            event=log.event,
+            record=log.record,
+            signing=signing,
+        )
+        monitor.start()
+        return monitor
 
     @staticmethod
     def _health(log: LogPump, swing: RunnerSwing) -> dict[str, Any]:
@@ -353,5 +443,6 @@ class MissionRunner:
             "swing_reconnects": swing.reconnects,
             "swing_quality_counts": dict(swing.quality_counts),
             "swing_bad_payloads": swing.bad_payloads,
+            "swing": swing.health(),
             **log.health(),
         }

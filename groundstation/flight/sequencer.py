@@ -10,10 +10,14 @@ zero of Table I, a fresh controller) -> ``hover`` -> ``land`` -> ``disarm``; or
 ``hold`` with ``flight.land = false``.
 
 While waiting, every 20 ms, :meth:`PhaseSequencer.check` turns an operator stop,
-a failed or policy-stopped control loop, a disconnected vehicle or one that left
-OFFBOARD on its own into :class:`StopFlight`. :meth:`PhaseSequencer.end_safely`
+a failed or policy-stopped control loop, a disconnected vehicle, and what the
+station's own checks find (:mod:`~groundstation.flight.vehicle_watch`: a vehicle that
+disarmed, landed or left OFFBOARD without being told to, implausible telemetry, a
+degraded link) into :class:`StopFlight`. :meth:`PhaseSequencer.end_safely`
 then sends both vehicles to the stop's action (land or hold) while the loop still
-streams, so no vehicle is ever left in offboard without setpoints.
+streams, so no vehicle is ever left in offboard without setpoints. A stop of kind
+``resume`` (a lost link, ``policy.stale_telemetry = "resume"``) is recovered from
+where it is noticed (:mod:`~groundstation.flight.recovery`) and the phase goes on.
 """
 
 from __future__ import annotations
@@ -31,13 +35,16 @@ from groundstation.errors import TwinLiftError
 from groundstation.flight.config import AbortAction, FlightConfig, PolicyAction, TakeoffMode
 from groundstation.flight.loop import TickResult
 from groundstation.flight.phases import EventKind, FlightState, Phase
+from groundstation.flight.plausibility import Implausible
 from groundstation.flight.preflight import EventLog, PreflightReport
+from groundstation.flight.recovery import RecoveryFailed, recover
 from groundstation.flight.vehicle_link import (
     LandedState,
     StateSample,
     VehicleLinkError,
     VehicleStatus,
 )
+from groundstation.flight.vehicle_watch import Expectations, VehicleWatch
 from groundstation.missions import Mission
 from twinlift.px4 import FlightMode
 
@@ -88,6 +95,9 @@ class FlightVehicle(Protocol):
 
     @property
     def state(self) -> StateSample | None: ...
+
+    @property
+    def implausible(self) -> Sequence[Implausible]: ...
 
     async def arm(self) -> None: ...
 
@@ -164,6 +174,8 @@ class LoopTask:
         reason = f"policy: {res.decision.reason}"
         if res.decision.action is PolicyAction.HOVER:
             return StopFlight(PolicyAction.HOVER, AbortAction.HOLD, reason)
+        if res.decision.action is PolicyAction.RESUME:
+            return StopFlight(PolicyAction.RESUME, AbortAction.HOLD, reason)
         return StopFlight(PolicyAction.ABORT, abort_action, reason)
 
     async def stop(self, timeout_s: float = 1.0) -> None:
@@ -192,6 +204,8 @@ class PhaseSequencer:
         The flight's shared state (phase, stop requests).
     make_loop
         Builds the control loop when offboard starts.
+    watch
+        The station's own checks of both vehicles (default: with the mission's policy).
     """
 
     def __init__(
@@ -202,6 +216,8 @@ class PhaseSequencer:
         log: EventLog,
         state: FlightState,
         make_loop: LoopFactory,
+        *,
+        watch: VehicleWatch | None = None,
     ) -> None:
         self.mission = mission
         self.config = config
@@ -213,7 +229,8 @@ class PhaseSequencer:
         #: Monotonic time of the transport's start (time zero of Table I).
         self.transport_t0: float | None = None
         self._loop_task: LoopTask | None = None
-        self._offboard_active = False
+        self.watch = watch or VehicleWatch(config.policy)
+        self._recovering = False
 
     # -- phases and checks --------------------------------------------------------------------
 
@@ -224,6 +241,15 @@ class PhaseSequencer:
         if self.loop is not None:
             self.loop.phase = phase
         self.log.event(EventKind.PHASE, previous_phase=prev, **fields)
+
+    @property
+    def expect(self) -> Expectations:
+        """What the station has told both vehicles to be (the watch holds them to it)."""
+        return self.watch.expect
+
+    def event(self, kind: str, **fields: Any) -> None:
+        """A mission event."""
+        self.log.event(kind, **fields)
 
     def check(self) -> None:
         """Raise :class:`StopFlight` if the operator, the loop or a vehicle ends the flight."""
@@ -238,19 +264,37 @@ class PhaseSequencer:
                 raise StopFlight(
                     PolicyAction.ABORT, abort_action, f"vehicle {v.index + 1} disconnected"
                 )
-            if self._offboard_active and not v.status.in_offboard:
-                # The autopilot (failsafe) or a pilot took over: do not fight it, hold.
-                raise StopFlight(
-                    PolicyAction.HOVER,
-                    AbortAction.HOLD,
-                    f"vehicle {v.index + 1} left OFFBOARD (now {v.status.flight_mode.name})",
-                )
+        watched = self.watch.check(self.vehicles, time.monotonic())
+        if watched is not None:
+            raise StopFlight(watched.kind, watched.action, watched.reason)
+
+    async def _checked(self) -> float:
+        """:meth:`check`; a stop of kind ``resume`` is recovered from here (the seconds it took).
+
+        Inside a recovery, or when it fails, the stop ends the flight as it says.
+        """
+        try:
+            self.check()
+            return 0.0
+        except StopFlight as stop:
+            if stop.kind is not PolicyAction.RESUME:
+                raise
+            if self._recovering:
+                raise StopFlight(PolicyAction.HOVER, AbortAction.HOLD, stop.reason) from None
+            self._recovering = True
+            try:
+                return await recover(self, stop.reason)
+            except RecoveryFailed as failed:
+                raise StopFlight(failed.kind, failed.action, failed.reason) from None
+            finally:
+                self._recovering = False
 
     async def wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Wait for ``predicate``, checking every 20 ms; :class:`StopFlight` on a timeout."""
         deadline = time.monotonic() + timeout_s
         while True:
-            self.check()
+            # Time spent recovering from a lost link does not count against the wait.
+            deadline += await self._checked()
             if predicate():
                 return
             if time.monotonic() > deadline:
@@ -289,6 +333,20 @@ class PhaseSequencer:
         if self._loop_task is not None:
             await self._loop_task.stop()
 
+    async def stop_loop(self) -> None:
+        """Stop the control loop's task (the recovery restarts it)."""
+        await self._stop_loop()
+
+    def restart_loop(self) -> None:
+        """Run the control loop again (after a recovery)."""
+        assert self.loop is not None
+        self._loop_task = LoopTask(self.loop)
+
+    async def ramp(self, a: tuple[Vec, Vec], b: tuple[Vec, Vec]) -> None:
+        """:meth:`_ramp` on the flight's loop."""
+        assert self.loop is not None
+        await self._ramp(self.loop, a, b)
+
     # -- the flight ---------------------------------------------------------------------------
 
     async def fly(self, preflight: PreflightReport) -> None:
@@ -298,9 +356,12 @@ class PhaseSequencer:
         # Decided in preflight from both landed states and the mission (never guessed here).
         on_ground = bool(preflight.on_ground)
         self.enter(Phase.ARM)
+        self.watch.reset_seen(self.vehicles)
         if not all(v.status.armed for v in self.vehicles):
             await self._both(lambda v: v.arm())
             await self.wait(lambda: all(v.status.armed for v in self.vehicles), 5.0, "arming")
+        self.expect.armed = True
+        self.expect.airborne = not on_ground
         if on_ground and fl.takeoff is TakeoffMode.AUTOPILOT:
             self.enter(Phase.TAKEOFF, target_xi1=_vec(xi1_0), target_xi2=_vec(xi2_0))
             alt = (float(xi1_0[2]), float(xi2_0[2]))
@@ -313,6 +374,7 @@ class PhaseSequencer:
                 fl.takeoff_timeout_s,
                 "autopilot takeoff",
             )
+            self.expect.airborne = True
         # Offboard starts by holding where the vehicles are (on the ground, after the
         # autopilot's takeoff, or in hover), then the target ramps to the start formation at
         # flight.climb_speed_mps: never a step the controller would answer with a jerk.
@@ -328,7 +390,7 @@ class PhaseSequencer:
         await self.wait(
             lambda: all(v.status.in_offboard for v in self.vehicles), 3.0, "OFFBOARD mode"
         )
-        self._offboard_active = True
+        self.expect.offboard = True
         if on_ground and fl.takeoff is TakeoffMode.OFFBOARD:
             self.enter(Phase.TAKEOFF, target_xi1=_vec(xi1_0), target_xi2=_vec(xi2_0))
         await self._ramp(loop, (hold1, hold2), (xi1_0, xi2_0))
@@ -339,6 +401,7 @@ class PhaseSequencer:
             fl.takeoff_timeout_s,
             "initial formation",
         )
+        self.expect.airborne = True
         await self._transport(loop)
         if fl.land:
             await self._land()
@@ -407,7 +470,7 @@ class PhaseSequencer:
         dur = max(dist / fl.climb_speed_mps, 0.1)
         t0 = time.monotonic()
         while True:
-            self.check()
+            t0 += await self._checked()
             s = min(1.0, (time.monotonic() - t0) / dur)
             loop.set_target(a1 + s * (b1 - a1), a2 + s * (b2 - a2))
             if s >= 1.0:
@@ -423,7 +486,7 @@ class PhaseSequencer:
     async def _leave_offboard(self, action: AbortAction) -> None:
         """Command ``action`` (land | hold) to both while the loop still streams, then stop it."""
         mode = FlightMode.LAND if action is AbortAction.LAND else FlightMode.HOLD
-        self._offboard_active = False
+        self.expect.released()
         errors: list[BaseException] = []
         for attempt in range(2):
             results = await asyncio.gather(

@@ -37,6 +37,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.frames import ned_to_enu, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu
 from groundstation.errors import GroundStationError
+from groundstation.flight.plausibility import Implausible, TelemetryPlausibility
+from groundstation.flight.vehicle_messages import VehicleMessages
 from twinlift.px4 import BASE_MODE_CUSTOM_ARMED, FlightMode
 
 __all__ = [
@@ -178,9 +180,23 @@ class VehicleLink:
     """One vehicle: freshest telemetry in ENU/FLU, setpoints out, commands with acks.
 
     Built by :class:`VehicleLinks`; ``index`` is 0 or 1 (quadrotor 1 or 2).
+
+    Every position/velocity sample is judged by ``plausibility``
+    (:class:`~groundstation.flight.plausibility.TelemetryPlausibility`): an impossible one
+    lands in :attr:`implausible`, which the flight's watch turns into a vehicle fault.
+    :attr:`messages` holds the STATUSTEXTs and NAMED_VALUE_INTs of the vehicle's
+    components (the autopilot, its router, the ground router).
     """
 
-    def __init__(self, index: int, url: str, system: Any, *, history: int = 4096) -> None:
+    def __init__(
+        self,
+        index: int,
+        url: str,
+        system: Any,
+        *,
+        history: int = 4096,
+        plausibility: TelemetryPlausibility | None = None,
+    ) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.param import Param
         from mavsdk.plugins.telemetry import Telemetry
@@ -199,11 +215,15 @@ class VehicleLink:
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
         self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
+        self.plausibility = plausibility or TelemetryPlausibility()
+        #: Samples physics does not allow (a forged or broken source), newest last.
+        self.implausible: collections.deque[Implausible] = collections.deque(maxlen=64)
         self._telemetry = Telemetry(system)
         self._direct = MavlinkDirect(system)
         self._param = Param(system)
         self._handles: list[tuple[Any, Any]] = []
         self._subscribe()
+        self.messages = VehicleMessages(self._direct)
 
     # -- telemetry (MAVSDK's thread) ---------------------------------------------------------
 
@@ -234,6 +254,9 @@ class VehicleLink:
             velocity=ned_to_enu((v.north_m_s, v.east_m_s, v.down_m_s)),
             t_mono=time.monotonic(),
         )
+        why = self.plausibility.check(sample.t_mono, sample.position, sample.velocity)
+        if why is not None:
+            self.implausible.append(Implausible(sample.t_mono, why))
         self._state = sample
         self.state_history.append(sample)
         self.arrivals.append(sample.t_mono)
@@ -453,6 +476,7 @@ class VehicleLink:
 
     def close(self) -> None:
         """Unsubscribe (plugins are destroyed with the Mavsdk instance)."""
+        self.messages.close()
         for unsubscribe, handle in self._handles:
             with contextlib.suppress(Exception):  # best effort on the way out
                 unsubscribe(handle)
@@ -489,8 +513,12 @@ class VehicleLinks:
         timeout_s: float = 15.0,
         telemetry_rate_hz: float = 100.0,
         should_stop: Callable[[], str | None] | None = None,
+        max_speed_mps: float = 10.0,
+        max_accel_mps2: float = 40.0,
     ) -> None:
         self.should_stop = should_stop
+        self.max_speed_mps = max_speed_mps
+        self.max_accel_mps2 = max_accel_mps2
         if len(urls) != 2 or len(system_ids) != 2:
             raise ValueError("VehicleLinks needs two URLs and two system ids")
         self.urls = list(urls)
@@ -517,7 +545,16 @@ class VehicleLinks:
                     raise VehicleConnectError(f"cannot open {url}: {e}") from e
             systems = await self._wait_for_autopilots()
             self.vehicles = [
-                VehicleLink(i, url, systems[sid])
+                VehicleLink(
+                    i,
+                    url,
+                    systems[sid],
+                    plausibility=TelemetryPlausibility(
+                        self.max_speed_mps,
+                        self.max_accel_mps2,
+                        period_s=1.0 / self.telemetry_rate_hz,
+                    ),
+                )
                 for i, (url, sid) in enumerate(zip(self.urls, self.system_ids, strict=True))
             ]
             for v in self.vehicles:

@@ -43,6 +43,10 @@ class ViewSnapshot:
     ages: dict[str, float] = field(default_factory=dict)
     modes: tuple[str, str] = ("?", "?")
     note: str = ""
+    #: The links line: signing, each hop's loss, RTT, rejections, the swing link.
+    links: str = ""
+    #: The latest STATUSTEXT of each vehicle's components.
+    texts: list[str] = field(default_factory=list)
 
 
 def snapshot(
@@ -56,6 +60,8 @@ def snapshot(
     transport_t0: float | None = None,
     modes: Sequence[str] = ("?", "?"),
     now: float | None = None,
+    links: str = "",
+    texts: Sequence[str] = (),
 ) -> ViewSnapshot:
     """What the view shows of a flight.
 
@@ -67,6 +73,8 @@ def snapshot(
         Monotonic time the transport started (the view's ``t`` counts from it).
     modes
         Both vehicles' flight modes.
+    links, texts
+        The links line (:meth:`LinkMonitor.summary`) and the vehicles' latest STATUSTEXTs.
     now
         Monotonic time of the snapshot (default: now).
     """
@@ -85,6 +93,8 @@ def snapshot(
         s.e_xi2 = last.state.xi2 - target[1]
         s.swing_angle = last.state.swing_angle
     s.modes = (modes[0], modes[1])
+    s.links = links
+    s.texts = list(texts)
     return s
 
 
@@ -99,7 +109,7 @@ def _ms(x: float) -> str:
 
 
 def render(s: ViewSnapshot) -> list[str]:
-    """Two text lines describing ``s``."""
+    """The text lines describing ``s``: the flight, the loop, the links (and texts)."""
     stale = " ".join(f"{k}:{v}" for k, v in s.stale.items() if v)
     ages = " ".join(
         f"{k[0]}{k[-1]}={_ms(v)}" for k, v in s.ages.items() if k.startswith(("tel", "sw"))
@@ -117,7 +127,12 @@ def render(s: ViewSnapshot) -> list[str]:
         + (f" stale {stale}" if stale else "")
         + (f"  {s.note}" if s.note else "")
     )
-    return [line1, line2]
+    lines = [line1, line2]
+    if s.links:
+        lines.append(f"  links: {s.links}")
+    if s.texts:
+        lines.append("  said: " + " | ".join(t[:70] for t in s.texts))
+    return lines
 
 
 class LiveView:
@@ -143,19 +158,21 @@ class LiveView:
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.interval_s = interval_s if self.tty else 4 * interval_s
-        self._drawn = False
+        self._drawn = 0
 
     def draw(self) -> None:
         """Print one refresh."""
         lines = render(self.snapshot())
         if self.tty:
             if self._drawn:
-                self.stream.write("\x1b[2F")  # back to the start of the two lines
+                self.stream.write(f"\x1b[{self._drawn}F")  # back to the start of the lines
+            lines += [""] * (self._drawn - len(lines))  # clear lines no longer shown
             self.stream.write("\n".join("\x1b[2K" + line for line in lines) + "\n")
+            self._drawn = len(lines)
         else:
             self.stream.write(f"{time.strftime('%H:%M:%S')} " + " | ".join(lines) + "\n")
+            self._drawn = len(lines)
         self.stream.flush()
-        self._drawn = True
 
     async def run(self) -> None:
         """Refresh until cancelled."""

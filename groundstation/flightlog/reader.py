@@ -390,7 +390,7 @@ def check_channel_rates(
         Accepted relative deviation of the measured rate.
     topics
         Channels to check; default: every periodic channel of the catalogue
-        (``/truth`` only if the log has truth at all).
+        (optional ones, ``/truth`` and ``/link/health``, only if the log has them at all).
 
     Returns
     -------
@@ -404,9 +404,7 @@ def check_channel_rates(
             control_rate_hz = 100.0
     expected = logschema.expected_rates(control_rate_hz)
     if topics is None:
-        topics = [
-            t for t in expected if t != logschema.TRUTH_TOPIC or log.has(logschema.TRUTH_TOPIC)
-        ]
+        topics = [t for t in expected if not logschema.channel(t).optional or log.has(t)]
     measured = channel_rates(log, topics)
     problems = []
     for topic in topics:

@@ -42,6 +42,7 @@ __all__ = [
     "CONTROL_TIMING_TOPIC",
     "MISSION_EVENT_TOPIC",
     "TRUTH_TOPIC",
+    "LINK_HEALTH_TOPIC",
     "TRANSPORT_PHASE",
     "channel",
     "expected_rates",
@@ -59,6 +60,7 @@ CONTROL_OUTPUT_TOPIC: Final = "/control/output"
 CONTROL_TIMING_TOPIC: Final = "/control/timing"
 MISSION_EVENT_TOPIC: Final = "/mission/event"
 TRUTH_TOPIC: Final = "/truth"
+LINK_HEALTH_TOPIC: Final = "/link/health"
 
 #: The mission phase whose start is time zero of Table I.
 TRANSPORT_PHASE: Final = "transport"
@@ -305,6 +307,31 @@ TRUTH_SCHEMA: Final = _schema(
 )
 
 
+LINK_HEALTH_SCHEMA: Final = _schema(
+    "twinlift.LinkHealth",
+    "Both vehicles' WiFi hops (from the ground routers' status and the vehicle routers' "
+    "NAMED_VALUE_INT) and the swing sensor's MQTT link, once a second.",
+    {
+        "signing": {**_STR, "description": "MAVLink signing of the hops: on, OFF (--insecure)..."},
+        "vehicles": {
+            "type": "array",
+            "items": {"type": "object"},
+            "description": "per vehicle: loss_down, loss_up (fractions, 5 s window), rtt_ms, "
+            "rejected (by reason, ground router), vehicle_rejected, foreign, watchdog_trips, "
+            "gaps, longest_gap_s, in_gap_s, signing_ground, signing_vehicle",
+        },
+        "ground_routers": {"type": "array", "items": {"type": "object"}},
+        "degraded": {**_STR, "description": "why a hop is beyond the limits, null if none"},
+        "swing": {
+            "type": "object",
+            "description": "the swing receiver's counters and rejections by reason, the sensor "
+            "clock's offset, drift (ppm), steps and drift_exceeded, connection counters",
+        },
+    },
+    ["signing", "vehicles", "swing"],
+)
+
+
 # --------------------------------------------------------------------------- catalogue
 
 RateKind = Literal["control", "fixed", "event"]
@@ -330,6 +357,9 @@ class ChannelSpec:
         One line for the README.
     truth
         Ground truth from the emulator (marked in the channel metadata).
+    optional
+        Not in every log (truth: emulated flights only; link health: flights with real
+        links), so a log without it is not missing anything.
     """
 
     topic: str
@@ -339,6 +369,7 @@ class ChannelSpec:
     rate_hz: float | None = None
     truth: bool = False
     metadata: dict[str, str] = field(default_factory=dict)
+    optional: bool = False
 
     @property
     def schema_name(self) -> str:
@@ -410,6 +441,15 @@ CATALOGUE: Final[tuple[ChannelSpec, ...]] = (
         "phase changes, aborts, faults, policy decisions",
     ),
     ChannelSpec(
+        LINK_HEALTH_TOPIC,
+        LINK_HEALTH_SCHEMA,
+        "fixed",
+        "link health: both WiFi hops (loss each way, RTT, rejected frames by reason, gaps, "
+        "signing) and the swing sensor's link (counters, sensor clock)",
+        rate_hz=1.0,
+        optional=True,
+    ),
+    ChannelSpec(
         TRUTH_TOPIC,
         TRUTH_SCHEMA,
         "fixed",
@@ -417,6 +457,7 @@ CATALOGUE: Final[tuple[ChannelSpec, ...]] = (
         "the emulator's truth rate",
         rate_hz=100.0,
         truth=True,
+        optional=True,
     ),
 )
 
