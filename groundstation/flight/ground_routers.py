@@ -169,7 +169,8 @@ class GroundRouter:
         child = self.child
         if child is None:
             return "not started"
-        return f"exited with {child.returncode}: {child.tail(3)}"
+        last = child.tail(1).strip()
+        return f"exited with {child.returncode}" + (f" (last said: {last[-160:]})" if last else "")
 
     async def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> ReadyLine:
         """The router's ready line (polled, the event loop keeps running)."""

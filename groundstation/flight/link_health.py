@@ -121,6 +121,17 @@ class LinkHealth:
         self._named: dict[str, int] = {}
         self._up_frames: int | None = None
         self._router_seen = False
+        self._up_settle_until = -math.inf
+
+    def ground_router_restarted(self, now: float, settle_s: float = 2.5) -> None:
+        """The ground router restarted: its senders' sequences start again at 0.
+
+        The vehicle's router counts that jump as frames lost once; its counters of the
+        next ``settle_s`` start a fresh uplink window instead of counting as loss.
+        """
+        self.up = LossWindow(self.up.window_s)
+        self.down = LossWindow(self.down.window_s)
+        self._up_settle_until = now + settle_s
 
     @property
     def label(self) -> str:
@@ -217,6 +228,8 @@ class LinkHealth:
         if name == "obr_down":
             self._up_frames = value
         elif name == "obr_nlost" and self._up_frames is not None:
+            if now < self._up_settle_until:
+                self.up = LossWindow(self.up.window_s)  # a fresh baseline after a restart
             self.up.add(now, self._up_frames, value)
         elif name == "obr_sign":
             signing = bool(value)

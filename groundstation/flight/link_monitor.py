@@ -107,6 +107,7 @@ class LinkMonitor:
         self.health_period_s = health_period_s
         self.health = [LinkHealth(v.index, v.system_id) for v in self.vehicles]
         self._router_t = [0.0 for _ in self.vehicles]
+        self._restarts = [0 for _ in self.vehicles]
         self._next_health = 0.0
         self._degraded: str | None = None
         self.errors = 0
@@ -125,6 +126,9 @@ class LinkMonitor:
                 else:
                     self._event(EventKind.INFO, message=f"vehicle {ev.index + 1}: {ev.message}")
             for r, h in zip(self.routers.routers, self.health, strict=True):
+                if r.restarts != self._restarts[r.index]:
+                    self._restarts[r.index] = r.restarts
+                    h.ground_router_restarted(now)
                 if r.status is not None and r.status_t > self._router_t[r.index]:
                     self._router_t[r.index] = r.status_t
                     self._notes(h.router_status(now, r.status))

@@ -334,8 +334,9 @@ class PhaseSequencer:
             await self._loop_task.stop()
 
     async def stop_loop(self) -> None:
-        """Stop the control loop's task (the recovery restarts it)."""
+        """Stop the control loop's task and forget why it ended (the recovery restarts it)."""
         await self._stop_loop()
+        self._loop_task = None
 
     def restart_loop(self) -> None:
         """Run the control loop again (after a recovery)."""
