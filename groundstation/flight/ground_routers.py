@@ -256,6 +256,7 @@ class GroundRouters:
             if workdir is not None
             else Path(tempfile.mkdtemp(prefix="twinlift-gs-routers-"))
         )
+        self.workdir.mkdir(mode=0o700, parents=True, exist_ok=True)
         ports = free_udp_ports(2)
         keys: Sequence[str | None] = (
             links.keys if links.keys is not None and not links.insecure else (None, None)
