@@ -250,6 +250,11 @@ class UdpLink(Link):
         """Where :meth:`send` goes (``None`` for a ``udpin`` nobody talked to yet)."""
         return self._peer
 
+    @property
+    def local_socket(self) -> tuple[str, int] | None:
+        """The address the socket is bound to (an ``udpout``'s ephemeral port too)."""
+        return self._local
+
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -396,6 +396,9 @@ class Router:
             "vehicle_sysid": self.vehicle.sysid,
             "local": {"endpoint": self.local_address, "link_up": self.local_link_up},
             "network": self.network_addresses,
+            # Where each network link is bound and whom it talks to: a ``udpin`` follows
+            # the last verified sender, so a change of peer is a second genuine source.
+            "network_links": [_link_status(n) for n in self._network],
             "internal_errors": sum(link.internal_errors for link in (self._local, *self._network)),
             "from_local": local,
             "from_network": network,
@@ -408,3 +411,15 @@ class Router:
     def status_json(self) -> str:
         """:meth:`status` as compact JSON."""
         return json.dumps(self.status(), separators=(",", ":"))
+
+
+def _address(addr: tuple[str, int] | None) -> str | None:
+    return None if addr is None else f"{addr[0]}:{addr[1]}"
+
+
+def _link_status(link: Link) -> dict[str, Any]:
+    return {
+        "endpoint": link.address,
+        "local": _address(getattr(link, "local_socket", None)),
+        "peer": _address(getattr(link, "peer", None)),
+    }

@@ -93,8 +93,11 @@ def test_signed_hop_status_and_a_dead_router_restarted_on_its_port(tmp_path):
                     "the ground router's status",
                 )
                 h = LinkHealth(0, 1)
-                h.router_status(time.monotonic(), r1.status)
+                notes = h.router_status(time.monotonic(), r1.status)
                 assert h.ground_signing and h.rejected.get("unsigned") == 0
+                # Whom the ground router talks to: the vehicle router's network socket.
+                assert h.peer is not None and h.peer.startswith("127.0.0.1:")
+                assert any(f"speaks from {h.peer}" in n.message for n in notes)
                 pid = r1.pid
                 os.kill(pid, signal.SIGKILL)
                 await _until(lambda: r1.restarts == 1 and r1.ready is not None, 15, "restart")

@@ -220,6 +220,17 @@ def test_uplink_from_the_vehicle_routers_named_values():
     assert h.up.loss() == 0.0
 
 
+def test_a_new_peer_of_the_ground_router_is_reported():
+    h = LinkHealth(0, 1)
+    status = _status(10, 0)
+    status["network_links"] = [{"endpoint": "udpin:0.0.0.0:14540", "peer": "10.0.0.2:4000"}]
+    assert any("speaks from 10.0.0.2:4000" in n.message for n in h.router_status(0.0, status))
+    status["network_links"][0]["peer"] = "10.0.0.9:5000"
+    notes = h.router_status(1.0, status)
+    assert notes[0].kind == "warning" and "were from 10.0.0.2:4000" in notes[0].message
+    assert h.snapshot(1.0)["peer_changes"] == 1
+
+
 def test_gaps_start_and_end():
     h = LinkHealth(0, 1, gap_s=0.5)
     assert h.telemetry(10.0, 9.99) == []

@@ -117,7 +117,9 @@ class LinkHealth:
         self.gaps = 0
         self.longest_gap_s = 0.0
         self.gap_since: float | None = None
+        #: The vehicle router's address, as the ground router last verified it.
         self.peer: str | None = None
+        self.peer_changes = 0
         self._named: dict[str, int] = {}
         self._up_frames: int | None = None
         self._router_seen = False
@@ -166,6 +168,7 @@ class LinkHealth:
         signing = status.get("signing")
         if isinstance(signing, Mapping):
             notes += self._signing(signing)
+        notes += self._peer(status.get("network_links"))
         if not self._router_seen:
             self._router_seen = True
             state = "signed" if self.ground_signing else "NOT signed (--insecure)"
@@ -209,6 +212,26 @@ class LinkHealth:
         self.rejected = now_rejected
         self.last_rejected = last if isinstance(last, Mapping) else self.last_rejected
         return notes
+
+    def _peer(self, links: Any) -> list[LinkNote]:
+        """Whom the ground router talks to: the vehicle's router, as its verified frames say."""
+        if not isinstance(links, list) or not links or not isinstance(links[0], Mapping):
+            return []
+        peer = links[0].get("peer")
+        if not isinstance(peer, str) or peer == self.peer:
+            return []
+        before, self.peer = self.peer, peer
+        self.peer_changes += before is not None
+        if before is None:
+            return [LinkNote("info", f"{self.label}: the vehicle's router speaks from {peer}")]
+        return [
+            LinkNote(
+                "warning",
+                f"{self.label}: verified frames now come from {peer} (were from {before}): a "
+                "second source with this vehicle's key, or its router restarted",
+                {"peer": peer, "previous_peer": before},
+            )
+        ]
 
     def _claims_vehicle(self, last: Mapping[str, Any]) -> bool:
         src = last.get("source") or last.get("claimed")
@@ -327,6 +350,8 @@ class LinkHealth:
             "foreign": self.foreign,
             "watchdog_state": self.watchdog_state,
             "watchdog_trips": self.watchdog_trips,
+            "peer": self.peer,
+            "peer_changes": self.peer_changes,
             "gaps": self.gaps,
             "longest_gap_s": self.longest_gap_s,
             "in_gap_s": None if self.gap_since is None else now - self.gap_since,
