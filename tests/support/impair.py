@@ -31,7 +31,8 @@ namespaces)::
         --loss 0.2 --delay-ms 20 --jitter-ms 10 --seed 1
 
 prints ``impair: ready listen=HOST:PORT target=HOST:PORT`` and, on SIGTERM or
-SIGINT, ``impair: stats {json}``. :class:`RelayProcess` does that from Python.
+SIGINT, ``impair: stats {json}``; with ``--blackout-on-signal S`` a SIGUSR1 starts a
+blackout of S seconds at once. :class:`RelayProcess` does that from Python.
 """
 
 from __future__ import annotations
@@ -298,6 +299,12 @@ def main(argv: list[str] | None = None) -> int:
         "--blackout", type=_blackout, action="append", default=[], help="START+DURATION in s"
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--blackout-on-signal",
+        type=float,
+        metavar="S",
+        help="SIGUSR1 starts a blackout of S seconds (both ways), now",
+    )
     args = p.parse_args(argv)
     try:
         impairment = Impairment(
@@ -319,6 +326,9 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     with ImpairmentRelay(args.listen, args.target, impairment) as relay:
+        if args.blackout_on_signal:
+            seconds = args.blackout_on_signal
+            signal.signal(signal.SIGUSR1, lambda *_: relay.blackout(seconds))
         host, port = relay.address
         print(f"{_READY} listen={host}:{port} target={args.target[0]}:{args.target[1]}", flush=True)
         while not stop.wait(0.2):
@@ -373,6 +383,14 @@ class RelayProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def blackout(self) -> None:
+        """Start the ``--blackout-on-signal`` blackout now (SIGUSR1)."""
+        self._child.signal(signal.SIGUSR1)
+
+    @property
+    def pid(self) -> int | None:
+        return self._child.pid
 
     def stop(self) -> dict[str, Any] | None:
         """SIGTERM, wait, parse the counters it printed."""
