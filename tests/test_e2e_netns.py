@@ -1,4 +1,4 @@
-"""End-to-end under WiFi-like faults: the station and each vehicle in a network namespace of its own.
+"""End-to-end under WiFi-like faults: the station and each vehicle in a network namespace.
 
 ``ip netns``: one namespace for the ground station (``groundstation fly``, its ground
 routers, the broker, the emulator and the swing sensor), one per vehicle (its
