@@ -104,6 +104,10 @@ class StackSecurity:
             raise RuntimeError("start the broker first")
         return self.broker
 
+    def password_file(self, user: str) -> Path:
+        """The password file made for ``user`` (a secure broker only)."""
+        return self._password_files[user]
+
     def sensor_options(self) -> list[str]:
         """``swing-sensor run``'s credential options (user, password file, CA)."""
         from swing_sensor.acl import SENSOR_USER

@@ -53,7 +53,8 @@ def _mission(tmp: Path, **policy: Any) -> Path:
     raw["mission"]["duration_s"] = TRANSPORT_S
     raw["mission"]["name"] = "netns"
     raw["flight"] = {"hover_s": 0.0, "land": False}
-    raw["policy"] = policy
+    # The swing link is not impaired here: a sample late under the machine's load flies on.
+    raw["policy"] = {"stale_swing": "continue", **policy}
     # Fast heartbeats: the observer sees mode changes within 50 ms.
     raw["emulator"] = {"telemetry": {"heartbeat_hz": 20.0}}
     path = tmp / "netns.toml"

@@ -540,6 +540,7 @@ ATTACKS = (
     "setpoints",
     "takeover",
     "replay",
+    "telemetry",
 )
 
 
@@ -568,6 +569,15 @@ def _attack_frames(what: str, target: int, i: int) -> list[Any]:
         ]  # fmt: skip
     if what == "set-mode-land":
         return [mavlink.MAVLink_set_mode_message(target, BASE_MODE_CUSTOM_ARMED, land.custom_mode)]
+    if what == "telemetry":  # to the ground station: the vehicle disarmed in LAND, 5 m away
+        return [
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, land.custom_mode,
+                mavlink.MAV_STATE_ACTIVE, 3,
+            ),
+            mavlink.MAVLink_local_position_ned_message(i, 5.0, 5.0, -5.0, 3.0, 0.0, 0.0),
+        ]  # fmt: skip
     setpoint = mavlink.MAVLink_set_attitude_target_message(
         i,
         target,
