@@ -12,10 +12,16 @@ flight log's ``/control/timing`` channel, transport phase only:
 * ground-station CPU, % of one core, process time over the phase (goal <= 25 %);
 * missed deadlines at 250 Hz over 60 s (goal 0).
 
+The stack signs the WiFi hop as ``groundstation sim`` does (the flight app's ground routers
+and the vehicles' routers, a key per vehicle); ``--insecure`` runs every router unsigned,
+``--compare-signing`` flies each configuration both ways, alternating, and prints them
+side by side.
+
 Usage::
 
     .venv/bin/python bench/bench_gs_loop.py            # 100 Hz x 30 s, then 250 Hz x 60 s
     .venv/bin/python bench/bench_gs_loop.py --quick    # 100 Hz x 10 s, 250 Hz x 10 s
+    .venv/bin/python bench/bench_gs_loop.py --only 100 --compare-signing
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import tempfile
 import time
@@ -56,7 +63,9 @@ def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
-async def one_run(mission, routers: bool, log_dir: Path, rt: int | None = None) -> dict:
+async def one_run(
+    mission, routers: bool, log_dir: Path, rt: int | None = None, insecure: bool = False
+) -> dict:
     cpu: dict[str, float] = {}
 
     def on_runner(runner, _stack):
@@ -78,6 +87,7 @@ async def one_run(mission, routers: bool, log_dir: Path, rt: int | None = None) 
         routers=routers,
         on_runner=on_runner,
         realtime_priority=rt,
+        insecure=insecure,
     )
     if result.log_path is None or "transport" not in result.phases:
         raise SystemExit(f"bench: flight did not reach transport: {result.outcome} {result.reason}")
@@ -116,6 +126,7 @@ async def one_run(mission, routers: bool, log_dir: Path, rt: int | None = None) 
         "missed_deadlines": int(missed),
         "cpu_pct_one_core": cpu_pct,
         "outcome": result.outcome,
+        "signing": "off (--insecure)" if insecure else ("on" if routers else "no routers"),
         "log": str(result.log_path),
     }
 
@@ -124,7 +135,10 @@ def show(r: dict) -> None:
     def q(d):
         return f"p50 {d[50]:.3f}  p99 {d[99]:.3f}  max {d[100]:.3f}"
 
-    print(f"\n== {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks ({r['outcome']})")
+    print(
+        f"\n== {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks ({r['outcome']}), "
+        f"signing {r['signing']}"
+    )
     print(f"tick period jitter |T - 1/f| ms : {q(r['jitter_ms'])}")
     print(f"wake-up lateness ms             : {q(r['lateness_ms'])}")
     print(f"compute (wake -> sent) ms       : {q(r['compute_ms'])}")
@@ -146,20 +160,29 @@ def main(argv=None) -> int:
     p.add_argument(
         "--realtime-priority", type=int, metavar="N", help="fly SCHED_FIFO at priority N (root)"
     )
+    p.add_argument("--insecure", action="store_true", help="every router unsigned")
+    p.add_argument(
+        "--compare-signing", action="store_true", help="each run signed and unsigned, alternating"
+    )
     args = p.parse_args(argv)
     runs = [(100.0, 10.0 if args.quick else 30.0), (250.0, 10.0 if args.quick else 60.0)]
     if args.only:
         runs = [r for r in runs if r[0] == float(args.only)]
     results = []
     with tempfile.TemporaryDirectory(prefix="twinlift-bench-") as tmp:
+        ways = [False, True] if args.compare_signing else [args.insecure]
         for rate, dur in runs:
             mission = hold_mission(args.mission, rate, dur, Path(tmp))
-            r = asyncio.run(
-                one_run(mission, not args.no_routers, Path(tmp), args.realtime_priority)
-            )
-            r.pop("log")
-            show({**r, "log": "(temporary)"})
-            results.append(r)
+            for insecure in ways:
+                print(f"(load average {os.getloadavg()[0]:.2f} before this run)")
+                r = asyncio.run(
+                    one_run(
+                        mission, not args.no_routers, Path(tmp), args.realtime_priority, insecure
+                    )
+                )
+                r.pop("log")
+                show({**r, "log": "(temporary)"})
+                results.append(r)
     print(
         "\ngoals: jitter p99 <= 0.5 ms @100 Hz; sample->sent p99 <= 1 ms; CPU <= 25 %; "
         "0 missed deadlines @250 Hz over 60 s"

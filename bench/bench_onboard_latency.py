@@ -13,7 +13,11 @@ Three router configurations are measured:
 * ``vehicle, signed``: the router signs the FC's frames and verifies the ground
   station's (which the bench signs with the fleet key, as the laptop's router would);
 * ``ground, signed``: the laptop's router, one per vehicle: it signs MAVSDK's
-  frames and verifies the vehicle's.
+  frames and verifies the vehicle's;
+* ``ground, as fly starts it``: the same with the command line ``groundstation fly``
+  and ``sim`` give it (``onboard.launch.router_argv``: ``--sysid``, ``--name``, a
+  status file rewritten every 0.5 s), at their scheduling (default; with ``fly
+  --realtime-priority N`` the routers inherit SCHED_FIFO, the realtime runs).
 
 Each frame's latency is measured two ways:
 
@@ -221,6 +225,7 @@ CONFIGS = {
     "vehicle, --insecure": ("vehicle", False),
     "vehicle, signed": ("vehicle", True),
     "ground, signed": ("ground", True),
+    "ground, as fly starts it": ("fly", True),
 }
 
 
@@ -238,6 +243,22 @@ def measure_router(
             "--gcs",
             f"udpout:{LOOPBACK}:{net_sock.getsockname()[1]}",
         ]
+    elif role == "fly":
+        from onboard.launch import router_argv
+
+        assert key is not None
+        status = Path(tempfile.mkdtemp(prefix="bench-gs-")) / "gs-q1.json"
+        sides = router_argv(
+            role="ground",
+            local=f"udpout:{LOOPBACK}:{local_sock.getsockname()[1]}",
+            network=[f"udpin:{LOOPBACK}:0"],
+            key=key[0],
+            name="gs-q1",
+            sysid=1,
+            status_file=status,
+            status_interval_s=0.5,
+        )
+        signing = []
     else:
         # The router sends to MAVSDK's socket; the vehicle sends to the router's udpin.
         sides = ["--role", "ground", "--local", f"udpout:{LOOPBACK}:{local_sock.getsockname()[1]}"]
@@ -308,6 +329,8 @@ def measure_per_frame(n: int = 20_000) -> list[tuple[str, float, float]]:
     out: list[tuple[str, float, float]] = []
     key = os.urandom(32)
     for name, (role_name, signed) in CONFIGS.items():
+        if role_name == "fly":
+            continue  # the ground role's code, already measured in process
         role = Role(role_name)
         local_frames, network_frames = _frames(n, role_name)
         links: list[Link] = []
