@@ -28,6 +28,7 @@ from onboard.config import (
     check_option,
     load_config,
     parse_mqtt_url,
+    status_broker,
 )
 from onboard.endpoints import parse_endpoint
 from onboard.errors import ConfigError, OnboardError
@@ -115,7 +116,17 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sysid", type=int, help="vehicle MAVLink system id (default: learn from the FC heartbeat)"
     )
-    p.add_argument("--status-mqtt", metavar="URL", help="publish JSON status to mqtt://HOST:PORT")
+    p.add_argument(
+        "--status-mqtt", metavar="URL", help="publish JSON status to mqtt://HOST:PORT or mqtts://"
+    )
+    p.add_argument("--status-mqtt-username", metavar="USER", help="the status broker's login")
+    p.add_argument(
+        "--status-mqtt-password-file",
+        metavar="PATH",
+        type=Path,
+        help="its password (first line; else $TWINLIFT_MQTT_PASSWORD; never on the command line)",
+    )
+    p.add_argument("--status-mqtt-ca-file", metavar="PEM", type=Path, help="mqtts: the broker's CA")
     p.add_argument("--status-file", metavar="PATH", type=Path, help="rewrite JSON status to PATH")
     p.add_argument(
         "--status-interval", metavar="S", type=_number, help="status period (default 5 s)"
@@ -170,6 +181,14 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
     if args.status_mqtt:
         parse_mqtt_url(args.status_mqtt, key="--status-mqtt")
         changes["status_mqtt"] = args.status_mqtt
+    for option, name in (
+        ("status_mqtt_username", "status_mqtt_username"),
+        ("status_mqtt_password_file", "status_mqtt_password_file"),
+        ("status_mqtt_ca_file", "status_mqtt_ca_file"),
+    ):
+        value = getattr(args, option, None)
+        if value:
+            changes[name] = value
     # Numeric options go through the same bounds as the config keys.
     if args.status_interval is not None:
         changes["status_interval_s"] = check_option(
@@ -190,6 +209,8 @@ def config_from_args(args: argparse.Namespace) -> RouterConfig:
         changes["watchdog"] = dataclasses.replace(cfg.watchdog, **wd)
     cfg = dataclasses.replace(cfg, **changes)
     cfg.check()
+    # The status broker's login and TLS files: an error now, naming the key, not at connect.
+    status_broker(cfg, key_prefix="--" if args.status_mqtt else "router.")
     return cfg
 
 
@@ -263,10 +284,11 @@ async def run_router(cfg: RouterConfig, status_file: Path | None = None) -> int:
         loop.add_signal_handler(sig, stop.set)
     async with Router(cfg) as router:
         extras: list[asyncio.Task[None]] = []
-        if cfg.status_mqtt:
-            mqtt = parse_mqtt_url(cfg.status_mqtt)
-            assert mqtt is not None
-            extras.append(loop.create_task(MqttStatus(router, *mqtt, cfg.status_interval_s).run()))
+        address = status_broker(cfg)
+        if address is not None:
+            extras.append(
+                loop.create_task(MqttStatus(router, address, cfg.status_interval_s).run())
+            )
         if status_file:
             extras.append(
                 loop.create_task(write_status_file(router, status_file, cfg.status_interval_s))

@@ -10,7 +10,10 @@ Example (all keys optional; command-line options override them)::
     sysid = 0                 # 0: learn from the autopilot's HEARTBEAT
     compid = 0                # 0: 191 (vehicle role) or 240 (ground role)
     status_interval_s = 5.0
-    status_mqtt = "mqtt://192.168.1.10:1883"   # optional JSON status
+    status_mqtt = "mqtts://192.168.1.10:8883"  # optional JSON status (mqtt:// or mqtts://)
+    status_mqtt_username = "twinlift-router-q1"     # else $TWINLIFT_MQTT_USERNAME
+    status_mqtt_password_file = "q1-mqtt.password"  # else $TWINLIFT_MQTT_PASSWORD
+    status_mqtt_ca_file = "mqtt-ca.crt"             # mqtts: the broker's CA
     serial_reopen_s = 0.5
 
     [router.signing]
@@ -52,6 +55,7 @@ from onboard.endpoints import EndpointSpec, parse_endpoint
 from onboard.errors import ConfigError, EndpointError
 from onboard.keys import KeyFileError, check_key_path
 from onboard.watchdog import Failsafe, WatchdogConfig
+from twinlift.mqtt_address import BrokerAddress, broker_address
 from twinlift.tables import REQUIRED, Table, read_toml, suggest
 
 __all__ = [
@@ -65,6 +69,7 @@ __all__ = [
     "load_config",
     "parse_failsafe",
     "parse_mqtt_url",
+    "status_broker",
     "watchdog_from_table",
 ]
 
@@ -131,6 +136,10 @@ class RouterConfig:
     compid: int = 0
     status_interval_s: float = 5.0
     status_mqtt: str | None = None
+    #: The status broker's login and CA (files relative to the config file; never a password).
+    status_mqtt_username: str | None = None
+    status_mqtt_password_file: Path | None = None
+    status_mqtt_ca_file: Path | None = None
     serial_reopen_s: float = 0.5
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
@@ -241,6 +250,9 @@ class RouterConfig:
             compid=t.integer("compid", default.compid, lo=0, hi=255),
             status_interval_s=status_interval_s,
             status_mqtt=t.convert("status_mqtt", default.status_mqtt, _mqtt_url),
+            status_mqtt_username=t.string("status_mqtt_username", None) or None,
+            status_mqtt_password_file=_path(t, "status_mqtt_password_file", base_dir),
+            status_mqtt_ca_file=_path(t, "status_mqtt_ca_file", base_dir),
             serial_reopen_s=serial_reopen_s,
             watchdog=watchdog_from_table(t.table("watchdog")),
             signing=signing_from_table(t.table("signing"), base_dir),
@@ -371,20 +383,56 @@ def check_option(option: str, value: object, bounds: tuple[float, float]) -> flo
 
 
 def _split_mqtt_url(url: str) -> tuple[str, int]:
-    host, sep, port = url.removeprefix("mqtt://").rstrip("/").rpartition(":")
+    rest = url.split("://", 1)[-1]
+    host, sep, port = rest.rstrip("/").rpartition(":")
     if (
-        not url.startswith("mqtt://")
+        not url.startswith(("mqtt://", "mqtts://"))
         or not sep
         or not host
         or not port.isdigit()
         or not 0 < int(port) < 65536
     ):
-        raise ValueError(f"expected mqtt://HOST:PORT, got {url!r}")
+        raise ValueError(f"expected mqtt://HOST:PORT or mqtts://HOST:PORT, got {url!r}")
     return host, int(port)
 
 
+def _path(t: Table, name: str, base_dir: Path | None) -> Path | None:
+    text = t.string(name, None)
+    if not text:
+        return None
+    path = Path(text).expanduser()
+    return base_dir / path if base_dir is not None and not path.is_absolute() else path
+
+
+def status_broker(cfg: RouterConfig, key_prefix: str = "router.") -> BrokerAddress | None:
+    """The status broker with its login and TLS (files read now); None without ``status_mqtt``.
+
+    Raises
+    ------
+    ConfigError
+        An unreadable password file, a CA that does not load, TLS files with ``mqtt://``;
+        naming the key (``router.status_mqtt_ca_file``...).
+    """
+    if not cfg.status_mqtt:
+        return None
+    try:
+        return broker_address(
+            cfg.status_mqtt,
+            username=cfg.status_mqtt_username,
+            password_file=cfg.status_mqtt_password_file,
+            ca_file=None if cfg.status_mqtt_ca_file is None else str(cfg.status_mqtt_ca_file),
+            key_prefix=f"{key_prefix}status_mqtt_",
+            error=ConfigError,
+        )
+    except ConfigError as e:
+        key = e.key.replace("status_mqtt_broker", "status_mqtt")
+        if key_prefix.startswith("--"):
+            key = key.replace("_", "-")  # the option's spelling
+        raise ConfigError(key, e.message, e.source) from None
+
+
 def parse_mqtt_url(url: str, key: str = "--status-mqtt") -> tuple[str, int] | None:
-    """``mqtt://HOST:PORT`` -> (host, port); empty string -> ``None``.
+    """``mqtt://HOST:PORT`` or ``mqtts://`` -> (host, port); empty string -> ``None``.
 
     Raises
     ------

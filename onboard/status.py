@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard.router import Router
+from twinlift.mqtt_address import BrokerAddress
 
 log = logging.getLogger(__name__)
 
@@ -38,16 +39,19 @@ class MqttStatus:
     ----------
     router
         The router to report on.
-    host, port
-        The broker.
+    broker
+        The broker, its login and TLS (``onboard.config.status_broker``): the TLS
+        context is made once, here.
     interval_s
         Period of the status message.
     """
 
-    def __init__(self, router: Router, host: str, port: int, interval_s: float) -> None:
+    def __init__(self, router: Router, broker: BrokerAddress, interval_s: float) -> None:
         self.router = router
-        self.host = host
-        self.port = port
+        self.broker = broker
+        self.host = broker.host
+        self.port = broker.port
+        self._tls = broker.tls.context() if broker.tls is not None else None
         self.interval_s = interval_s
         self._events: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=100)
         router.reporter.add_listener(self._on_event)
@@ -65,9 +69,9 @@ class MqttStatus:
         while True:
             try:
                 async with aiomqtt.Client(
-                    self.host, self.port, identifier=f"onboard-{name}"
+                    **self.broker.client_options(self._tls), identifier=f"onboard-{name}"
                 ) as client:
-                    log.info("status to mqtt://%s:%d/%s", self.host, self.port, status_topic(name))
+                    log.info("status to %s/%s", self.broker.url, status_topic(name))
                     warned = False
                     await self._publish_loop(client)
             except aiomqtt.MqttError as exc:

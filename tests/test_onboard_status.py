@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import all as mavlink
 from support.mavfakes import LOOPBACK, MavSocket, RouterProcess, wait_until
 
 from onboard.status import status_topic
-from swing_sensor.broker import Broker
+from swing_sensor.broker import Broker, find_mosquitto
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -103,3 +103,59 @@ def test_missing_broker_does_not_affect_forwarding() -> None:
             )
             wait_until(lambda: "MQTT status broker" in router.log(), 5, "broker warning in the log")
             assert router.running
+
+
+@pytest.mark.skipif(find_mosquitto() is None, reason="users, the ACL and TLS need mosquitto")
+def test_status_to_the_ground_stations_broker_with_its_login_and_tls(tmp_path) -> None:
+    """The shipped broker refuses anonymous clients: the router logs in as its identity."""
+    from swing_sensor.acl import (
+        GROUNDSTATION_USER,
+        identities,
+        make_passwords,
+        render_acl,
+        router_user,
+    )
+
+    idents = identities(routers=["q1"])
+    passwords, files = make_passwords(tmp_path, [i.username for i in idents])
+    with (
+        Broker("mosquitto", users=passwords, acl=render_acl(idents), tls=True) as broker,
+        MavSocket(245, 190) as gcs,
+        RouterProcess(
+            [
+                "--fc", f"udpin:{LOOPBACK}:0",
+                "--gcs", f"udpout:{LOOPBACK}:{gcs.port}",
+                "--name", "q1", "--insecure", "--status-interval", "0.2",
+                "--status-mqtt", broker.url,
+                "--status-mqtt-username", router_user("q1"),
+                "--status-mqtt-password-file", str(files[router_user("q1")]),
+                "--status-mqtt-ca-file", str(broker.ca_file),
+            ]
+        ),
+    ):  # fmt: skip
+        address = broker.address(GROUNDSTATION_USER, passwords[GROUNDSTATION_USER])
+
+        async def read() -> dict:
+            async with aiomqtt.Client(**address.client_options(), identifier="gs") as client:
+                await client.subscribe(status_topic("q1"), qos=1)
+                async with asyncio.timeout(10):
+                    async for message in client.messages:
+                        return json.loads(message.payload)
+            raise AssertionError("unreachable")
+
+        assert asyncio.run(read())["name"] == "q1"
+
+
+def test_a_bad_status_broker_file_is_refused_at_start(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "onboard.cli", "router", "--fc", f"udpin:{LOOPBACK}:0",
+         "--gcs", f"udpout:{LOOPBACK}:9", "--insecure",
+         "--status-mqtt", "mqtts://127.0.0.1:8883",
+         "--status-mqtt-ca-file", str(tmp_path / "missing.crt")],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert out.returncode == 2, out
+    assert "--status-mqtt-ca-file: cannot load" in out.stderr, out.stderr
