@@ -319,3 +319,75 @@ def test_statustext_chunks_are_joined():
     assert a.feed(240, 8, 0, "y" * 50) == []
     # A chunked text that never ends is given out when the next one starts.
     assert a.feed(240, 9, 0, "z" * 10) == ["y" * 50, "z" * 10]
+
+
+# ------------------------------------------------------------------------------ the monitor
+
+
+def test_link_monitor_logs_changes_records_health_and_feeds_the_policy():
+    import collections
+    import time as _time
+
+    from groundstation.flight.config import LimitsConfig
+    from groundstation.flight.ground_routers import RouterEvent
+    from groundstation.flight.link_monitor import LinkMonitor
+    from groundstation.flight.vehicle_link import StateSample
+    from groundstation.flight.vehicle_messages import NamedValue
+
+    class Router:
+        def __init__(self, i):
+            self.index, self.name, self.pid, self.alive, self.restarts = (
+                i,
+                f"gs-q{i + 1}",
+                1,
+                True,
+                0,
+            )
+            self.status, self.status_t = None, 0.0
+
+    class Routers:
+        def __init__(self):
+            self.routers = [Router(0), Router(1)]
+            self.events = collections.deque()
+
+    class Messages:
+        def __init__(self):
+            self.named = collections.deque()
+            self.last_trip_text_t = None
+
+    class Vehicle:
+        def __init__(self, i):
+            self.index, self.system_id, self.messages = i, i + 1, Messages()
+            self.state = StateSample(np.zeros(3), np.zeros(3), _time.monotonic())
+
+    class Swing:
+        secure = False
+
+        def health(self):
+            return {"counts": {"accepted": 1}}
+
+    events, records = [], []
+    routers, vehicles = Routers(), [Vehicle(0), Vehicle(1)]
+    mon = LinkMonitor(
+        vehicles, Swing(), routers,
+        LimitsConfig(max_link_loss=0.1), PolicyConfig(link_degraded="hover"),
+        event=lambda kind, **f: events.append((kind, f)),
+        record=lambda topic, m: records.append((topic, m)),
+        signing="on",
+    )  # fmt: skip
+    now = _time.monotonic()
+    routers.events.append(RouterEvent(now, 0, "fault", "ground router gs-q1 died; restarting"))
+    for t, frames, lost in ((now, 0, 0), (now + 1, 600, 200)):
+        routers.routers[0].status, routers.routers[0].status_t = _status(frames, lost), t
+        mon.poll(t)
+    vehicles[1].messages.named.append(NamedValue(now, 191, "obr_wdg", 2))
+    mon.poll(now + 1.1)
+    kinds = [(k, f.get("reason") or f.get("message")) for k, f in events]
+    assert ("fault", "vehicle 1: ground router gs-q1 died; restarting") in kinds
+    assert any("link degraded: vehicle 1 link: downlink loses 25 %" in (m or "") for _, m in kinds)
+    assert mon.decision(now) == (
+        PolicyAction.HOVER, "link degraded: vehicle 1 link: downlink loses 25 % (limit 10 %)"
+    )  # fmt: skip
+    assert mon.tripped(1, now) and not mon.tripped(0, now)
+    assert records[0][0] == "/link/health" and records[0][1]["signing"] == "on"
+    assert "mqtt INSECURE" in mon.summary() and "v1 loss↓25.0%" in mon.summary()
