@@ -64,7 +64,12 @@ WRITER = textwrap.dedent(
     """
 )
 
-PERIODIC = [t for t in logschema.TOPICS if t != logschema.MISSION_EVENT_TOPIC]
+# What the writer below writes (every periodic channel but the link health of real links).
+PERIODIC = [
+    t
+    for t in logschema.TOPICS
+    if t not in (logschema.MISSION_EVENT_TOPIC, logschema.LINK_HEALTH_TOPIC)
+]
 
 
 @pytest.fixture
