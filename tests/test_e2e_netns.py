@@ -53,8 +53,10 @@ def _mission(tmp: Path, **policy: Any) -> Path:
     raw["mission"]["duration_s"] = TRANSPORT_S
     raw["mission"]["name"] = "netns"
     raw["flight"] = {"hover_s": 0.0, "land": False}
-    # The swing link is not impaired here: a sample late under the machine's load flies on.
-    raw["policy"] = {"stale_swing": "continue", **policy}
+    # The swing link is not impaired here: a sample late under the machine's load flies on;
+    # and a stall of the whole (shared, 2-core) machine is not a WiFi fault: half a second of
+    # grace before stale telemetry acts (a blackout of 2 s is four times that).
+    raw["policy"] = {"stale_swing": "continue", "stale_grace_s": 0.5, **policy}
     # Fast heartbeats: the observer sees mode changes within 50 ms.
     raw["emulator"] = {"telemetry": {"heartbeat_hz": 20.0}}
     path = tmp / "netns.toml"

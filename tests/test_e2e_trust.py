@@ -57,7 +57,7 @@ def _mission(tmp: Path, duration_s: float) -> Path:
     raw["flight"] = {"hover_s": 0.0, "land": False}
     # Not the subject here: a swing sample late under the machine's load flies on (the last
     # angle, rate 0) rather than ending the flight that carries the attacks.
-    raw["policy"] = {"stale_swing": "continue"}
+    raw["policy"] = {"stale_swing": "continue", "stale_grace_s": 0.5}
     raw["emulator"] = {"telemetry": {"heartbeat_hz": 20.0}}
     path = tmp / "trust.toml"
     path.write_text(dump_toml(raw))
