@@ -372,3 +372,41 @@ def test_the_sims_stack_signs_and_its_broker_refuses_anonymous_clients(tmp_path)
         refused, got = asyncio.run(clients())
         assert "Not authorized" in refused, refused
         assert got == 5  # the sensor publishes with its own login, the station reads with its
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux: /proc/PID/task/*/children)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def test_a_dead_ground_router_is_restarted_and_the_flight_resumes(tmp_path):
+    """No command reaches a vehicle whose ground router died: reported, restarted, resumed."""
+    path = _mission(tmp_path, 12.0)
+    raw = load_mission(path).raw
+    raw["policy"]["stale_telemetry"] = "resume"
+    path.write_text(dump_toml(raw))
+    field = Field(path, tmp_path / "field", Topology.loopback())
+    with field, ModeObserver(field.mirror_ports, ["127.0.0.1", "127.0.0.1"]) as obs:
+        station = field.fly("--controller", "pid")
+        t_off = obs.wait(lambda m, _s: m == OFFBOARD_MAIN, 90, "both in OFFBOARD")
+        while time.monotonic() < t_off + 1.5:
+            time.sleep(0.05)
+        routers = [
+            pid
+            for pid in _children(station.pid)
+            if "--role" in Path(f"/proc/{pid}/cmdline").read_text()
+        ]
+        assert len(routers) == 2, routers
+        os.kill(routers[0], signal.SIGKILL)
+        assert station.finish(120) == 0, station.tail()
+        doc = station.json()
+    assert doc["outcome"] == "completed" and "recover" in doc["phases"], doc
+    events = [m for _, m in iter_messages(read_log(doc["log"]), "/mission/event")]
+    said = [e.get("reason") or e.get("message", "") for e in events]
+    assert any("ground router gs-q" in s and "no command reaches vehicle" in s for s in said)
+    assert any("restarted (pid" in s for s in said), said
+    assert any(s.startswith("resumed transport") for s in said), said
