@@ -186,6 +186,7 @@ def test_sim_and_fly_take_controller_lists_and_a_reference(tmp_path, capsys):
     path.write_text(dump_toml(raw))
     capsys.readouterr()
     for command in ("sim", "fly"):
-        assert main([command, str(path), "--reference", "smooth", "--no-view"]) == 2
+        argv = [command, str(path), "--reference", "smooth", "--no-view", "--insecure"]
+        assert main(argv) == 2
         err = capsys.readouterr().err
         assert f"groundstation {command}: " in err and "above the geofence maximum" in err
