@@ -780,3 +780,64 @@ def test_runner_log_of_an_antiswing_flight_reruns_exactly(tmp_path, capsys):
     assert main(["replay", str(result.log_path), "--rerun"]) == 0
     out = capsys.readouterr().out
     assert f"re-run through antiswing: {len(outputs)} ticks, outputs identical" in out
+
+
+def test_the_reference_planner_process_prepares_what_a_thread_prepares():
+    """The transport planned in the planner's own process equals the in-thread plan."""
+    from groundstation.flight.transport import ReferencePlanner, TransportPlan
+
+    m = load_mission("indoor")
+    config = FlightConfig.from_raw(m.raw)
+    plan = TransportPlan.for_flight(m, config, "smooth", "antiswing")
+    start = np.array([-1.0, -0.3, 1.54, -0.6, 1.0, 1.54]) + 0.013
+
+    async def both():
+        planner = ReferencePlanner(processes=True)
+        planner.start()
+        try:
+            away = await planner.prepare(plan, start)
+        finally:
+            planner.close()
+        here = await ReferencePlanner(processes=False).prepare(plan, start)
+        return planner, away, here
+
+    planner, away, here = asyncio.run(both())
+    assert planner.fallback is None
+    assert away.reference.description == here.reference.description
+    for t in (0.0, 1.0, 2.5, 4.0):
+        np.testing.assert_array_equal(away.reference.sample(t).xi_d, here.reference.sample(t).xi_d)
+    # The prepared controller came back with its designs: both command the same.
+    from groundstation.core.controllers.base import SystemState
+
+    assert away.controller is not None and here.controller is not None
+    for k in range(5):
+        t = 0.01 * k
+        s = SystemState.from_arrays(start[:3], start[3:], np.zeros(3), np.zeros(3), 0.02, 0.0)
+        np.testing.assert_array_equal(
+            away.controller.step(t, s).thrust_vectors, here.controller.step(t, s).thrust_vectors
+        )
+
+
+def test_a_dead_planner_process_falls_back_to_a_thread_and_says_so():
+    from groundstation.flight.transport import ReferencePlanner, TransportPlan
+
+    m = load_mission("indoor")
+    plan = TransportPlan.for_flight(m, FlightConfig.from_raw(m.raw), "smooth", "pid")
+    start = np.array([-1.0, -0.3, 1.54, -0.6, 1.0, 1.54])
+
+    async def run():
+        planner = ReferencePlanner(processes=True)
+        planner.start()
+        pool = planner._pool
+        assert pool is not None
+        for p in list(pool._processes.values()):  # the worker dies (OOM killer, say)
+            p.kill()
+            p.join()
+        try:
+            return planner, await planner.prepare(plan, start)
+        finally:
+            planner.close()
+
+    planner, prepared = asyncio.run(run())
+    assert prepared.reference.kind == "smooth"
+    assert planner.fallback is not None and "planning in a thread" in planner.fallback

@@ -54,7 +54,7 @@ from groundstation.flight.preflight import (
 )
 from groundstation.flight.realtime import realtime_priority, short_gil_switch
 from groundstation.flight.sequencer import FlightVehicle, PhaseSequencer, StopFlight
-from groundstation.flight.transport import TransportPlan
+from groundstation.flight.transport import ReferencePlanner, TransportPlan
 from groundstation.flight.truth import listen_for_truth, truth_message
 from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
@@ -378,6 +378,9 @@ class MissionRunner:
         m, config = self.mission, self.config
         monitor = self.monitor = self._start_monitor(log, vehicles, swing)
         view = asyncio.create_task(LiveView(self.snapshot).run()) if self.show_view else None
+        # The transport is planned again at its start: in a process of its own, warmed now.
+        planner = ReferencePlanner(processes=True)
+        planner.start()
         seq = self.sequencer = PhaseSequencer(
             m,
             config,
@@ -387,6 +390,7 @@ class MissionRunner:
             self._make_loop(vehicles, swing, log),
             transport=self.transport,
             watch=VehicleWatch(config.policy, tripped=monitor.tripped, link=monitor.decision),
+            planner=planner,
         )
         pre = self.preflight = Preflight(
             m,
@@ -417,6 +421,9 @@ class MissionRunner:
             await seq.end_safely(StopFlight(PolicyAction.ABORT, abort_action, reason))
             raise
         finally:
+            planner.close()
+            if planner.fallback:
+                log.event(EventKind.WARNING, message=f"transport: {planner.fallback}")
             if view is not None:
                 view.cancel()
                 with contextlib.suppress(BaseException):

@@ -46,7 +46,7 @@ from groundstation.flight.phases import EventKind, FlightState, Phase
 from groundstation.flight.plausibility import Implausible
 from groundstation.flight.preflight import EventLog, PreflightReport
 from groundstation.flight.recovery import RecoveryFailed, recover
-from groundstation.flight.transport import PreparedTransport, TransportPlan
+from groundstation.flight.transport import PreparedTransport, ReferencePlanner, TransportPlan
 from groundstation.flight.vehicle_link import (
     LandedState,
     StateSample,
@@ -228,6 +228,9 @@ class PhaseSequencer:
         geofence.
     watch
         The station's own checks of both vehicles (default: with the mission's policy).
+    planner
+        Where the transport's reference is planned at its start (default: a thread; the
+        flight app gives one with a process of its own, :class:`ReferencePlanner`).
     """
 
     def __init__(
@@ -241,10 +244,12 @@ class PhaseSequencer:
         *,
         transport: TransportPlan | None = None,
         watch: VehicleWatch | None = None,
+        planner: ReferencePlanner | None = None,
     ) -> None:
         self.mission = mission
         self.config = config
         self.transport = transport or TransportPlan.for_flight(mission, config)
+        self.planner = planner or ReferencePlanner(processes=False)
         #: The reference the transport flies (once planned at its start).
         self.reference: PlannedReference | None = None
         self.vehicles = list(vehicles)
@@ -437,11 +442,11 @@ class PhaseSequencer:
             await self._leave_offboard(AbortAction.HOLD)
 
     async def _plan_transport(self, start: Vec) -> PreparedTransport:
-        """The transport's reference from ``start`` (worker thread; the loop holds meanwhile).
+        """The transport's reference from ``start`` (:attr:`planner`; the loop holds meanwhile).
 
         :class:`StopFlight` (``policy.abort_action``) if it cannot be planned there.
         """
-        task = asyncio.ensure_future(asyncio.to_thread(self.transport.prepare, start))
+        task = asyncio.ensure_future(self.planner.prepare(self.transport, start))
         try:
             await self.wait(task.done, PLAN_TIMEOUT_S, "planning the transport's reference")
             return task.result()

@@ -23,8 +23,11 @@ reached (:attr:`TransportPlan.holds`); the other kinds fly the planned reference
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import copy
 import dataclasses
+import multiprocessing
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,7 +41,7 @@ from groundstation.flight.config import FlightConfig
 from groundstation.missions import Mission, mission_reference
 from groundstation.missions.reference import mission_spec
 
-__all__ = ["PreparedTransport", "TransportPlan"]
+__all__ = ["PreparedTransport", "ReferencePlanner", "TransportPlan"]
 
 Vec = NDArray[np.float64]
 Corner = tuple[float, float, float]
@@ -156,3 +159,65 @@ def _plain(value: Any) -> Any:
     if isinstance(value, Sequence) and not isinstance(value, str):
         return [_plain(v) for v in value]
     return value
+
+
+def _prepare(plan: TransportPlan, start: Vec) -> PreparedTransport:
+    return plan.prepare(start)
+
+
+def _warm() -> int:
+    # The planner's process imports everything planning needs before the flight needs it.
+    return 0
+
+
+class ReferencePlanner:
+    """Runs :meth:`TransportPlan.prepare` away from the control loop's interpreter.
+
+    Planning and the controller's designs take 0.05-0.5 s of CPU in Python and numpy. In a
+    thread of the flight app they hold the interpreter's lock against the event loop, and
+    on a loaded machine the swing link's samples queue up until they are stale (measured:
+    0.4 s of ticks 28 ms apart and swing samples 0.2 s old, a hover by the stale-swing
+    policy). With ``processes`` the work runs in one worker process of its own (spawned,
+    warmed while the vehicles are still on the ground by :meth:`start`), and the prepared
+    controller comes back pickled with its gains. A ``step`` with waypoints, whose holds'
+    designs land in this process's design cache, and a worker that cannot start or breaks
+    plan in a thread, as without ``processes``.
+    """
+
+    def __init__(self, *, processes: bool = True) -> None:
+        self.processes = processes
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        #: Why the last plan ran in a thread although processes were asked for, if it did.
+        self.fallback: str | None = None
+
+    def start(self) -> None:
+        """Spawn and warm the worker process (no-op without ``processes``)."""
+        if not self.processes or self._pool is not None:
+            return
+        try:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx)
+            self._pool.submit(_warm)
+        except (OSError, RuntimeError) as e:
+            self.fallback = f"no planner process ({e}): planning in a thread"
+            self._pool = None
+
+    async def prepare(self, plan: TransportPlan, start: Vec) -> PreparedTransport:
+        """``plan.prepare(start)`` in the worker process (or a thread, class docstring)."""
+        if self.processes and self._pool is None and self.fallback is None:
+            self.start()
+        pool = self._pool
+        if pool is None or plan.holds:
+            return await asyncio.to_thread(plan.prepare, start)
+        try:
+            return await asyncio.get_running_loop().run_in_executor(pool, _prepare, plan, start)
+        except concurrent.futures.process.BrokenProcessPool as e:
+            self.fallback = f"planner process died ({e}): planning in a thread"
+            self._pool = None
+            return await asyncio.to_thread(plan.prepare, start)
+
+    def close(self) -> None:
+        """Stop the worker process (a plan still running is dropped)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
