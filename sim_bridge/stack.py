@@ -221,7 +221,8 @@ class EmulatedStack:
         """``swing-sensor calibrate`` on the emulated IMU, the cargo hanging at rest.
 
         A calibration refused because the cargo was not still (a gust, the vehicles still
-        settling: exit 3) is tried again, up to :data:`CALIBRATION_ATTEMPTS` times.
+        settling: exit 3) is tried again, up to :data:`CALIBRATION_ATTEMPTS` times, then
+        the zero the emulated IMU's mounting implies is written instead (said on stderr).
         """
         assert self.imu_pty is not None
         for attempt in range(1, CALIBRATION_ATTEMPTS + 1):
@@ -246,7 +247,15 @@ class EmulatedStack:
                 cal.stop()
             if rc == 0:
                 return
-            if rc != EXIT_NOT_STILL or attempt == CALIBRATION_ATTEMPTS:
+            if rc == EXIT_NOT_STILL and attempt == CALIBRATION_ATTEMPTS:
+                # An overloaded machine slows the emulator's physics and the cargo never
+                # hangs still enough: the emulator knows the IMU's zero, so fly with that.
+                refused = cal.tail(1).strip()
+                self._write_known_calibration(
+                    sensor_cfg, f"calibration refused {attempt} times ({refused})"
+                )
+                return
+            if rc != EXIT_NOT_STILL:
                 break
             print(
                 f"groundstation sim: swing-sensor calibrate refused (attempt {attempt}): "
@@ -261,7 +270,7 @@ class EmulatedStack:
         )
         raise SimError(f"swing-sensor calibrate failed ({rc}):\n{cal.tail()}\n{emu_state}")
 
-    def _write_known_calibration(self, sensor_cfg: Path) -> None:
+    def _write_known_calibration(self, sensor_cfg: Path, why: str | None = None) -> None:
         """The zero offset the emulator's ``[emulator.imu]`` mounting and bias imply."""
         import datetime
         import math
@@ -276,7 +285,7 @@ class EmulatedStack:
         offset = math.radians(imu.mounting_offset_deg + imu.bias_deg)
         now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         write_calibration(sensor_cfg, Calibration(offset_rad=offset, date=now))
-        why = (
+        why = why or (
             f"the cargo starts swinging ({self.mission.start.theta_s_deg:g} deg)"
             if self.mission.start.theta_s_deg
             else "asked not to calibrate"

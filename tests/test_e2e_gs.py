@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from groundstation.flightlog.replay import RERUN_TOLERANCE_N
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
@@ -639,7 +641,8 @@ def test_antiswing_flight_replays_through_a_fresh_controller(antiswing_flight):
     assert ref is not None and ref["kind"] == "smooth" and len(ref["start"]) == 6
     r = rerun_controller(doc["log"])
     assert r.controller == "antiswing" and r.ticks > 0.9 * ANTISWING_DURATION_S * 100
-    assert r.max_abs_difference_n == 0.0
+    # designed in the flight's planner process: LAPACK's last bit may differ
+    assert r.max_abs_difference_n <= RERUN_TOLERANCE_N
 
 
 def test_offline_simulate_agrees_with_the_emulated_antiswing_flight(antiswing_flight, tmp_path):

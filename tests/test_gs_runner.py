@@ -40,6 +40,7 @@ from groundstation.flight.vehicle_link import (
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.reader import read_log
 from groundstation.flightlog.recorder import FlightRecorder
+from groundstation.flightlog.replay import RERUN_TOLERANCE_N
 from groundstation.flightlog.sink import LogClock
 from groundstation.missions import load_mission
 from swing_sensor.payload import SwingSample
@@ -672,7 +673,10 @@ def test_transport_flies_the_reference_planned_from_where_the_vehicles_are():
     assert check.measured["duration_s"] > 3.0
     # At the transport: a fresh controller following the reference planned from the
     # measured formation (not the mission's start), handed over with it at controller time 0.
-    (ref, _phase), *_ = fake.references
+    # (the loop started with a fresh controller holding where offboard began)
+    held, *transport = [r for r, _phase in fake.references]
+    assert type(held).__name__ == "Hold" and fake.controllers[0].name == "antiswing"
+    (ref,) = transport
     assert ref.kind == "smooth"
     measured = np.concatenate([x1, x2]) + np.tile(settle, 2)
     np.testing.assert_allclose(ref.sample(0.0).xi_d, measured, atol=1e-12)
@@ -774,7 +778,8 @@ def test_runner_log_of_an_antiswing_flight_reruns_exactly(tmp_path, capsys):
     assert any(abs(o["theta_ref"]) > 1e-4 for o in outputs)
     r = rerun_controller(log)
     assert r.controller == "antiswing" and r.ticks == len(outputs)
-    assert r.max_abs_difference_n == 0.0
+    # designed in the flight's planner process: LAPACK's last bit may differ
+    assert r.max_abs_difference_n <= RERUN_TOLERANCE_N
     from groundstation.cli import main
 
     assert main(["replay", str(result.log_path), "--rerun"]) == 0
@@ -813,8 +818,11 @@ def test_the_reference_planner_process_prepares_what_a_thread_prepares():
     for k in range(5):
         t = 0.01 * k
         s = SystemState.from_arrays(start[:3], start[3:], np.zeros(3), np.zeros(3), 0.02, 0.0)
-        np.testing.assert_array_equal(
-            away.controller.step(t, s).thrust_vectors, here.controller.step(t, s).thrust_vectors
+        np.testing.assert_allclose(
+            away.controller.step(t, s).thrust_vectors,
+            here.controller.step(t, s).thrust_vectors,
+            rtol=0.0,
+            atol=RERUN_TOLERANCE_N,
         )
 
 

@@ -190,3 +190,42 @@ def test_sim_and_fly_take_controller_lists_and_a_reference(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert f"groundstation {command}: " in err and "above the geofence maximum" in err
+
+
+def test_a_calibration_refused_every_time_flies_with_the_emulated_imus_zero(
+    tmp_path, monkeypatch, capsys
+):
+    """Three refusals (cargo not still) write the zero the emulated IMU's mounting implies."""
+    import math
+    import sys
+
+    import sim_bridge.stack as stack
+    from swing_sensor.config import load_config
+
+    tries = tmp_path / "tries"
+    script = (
+        "import sys, pathlib; p = pathlib.Path(sys.argv[1]); "
+        "p.write_text(p.read_text() + 'x' if p.exists() else 'x'); "
+        "print('calibration refused: cargo not still: angle std 0.343 deg > 0.3 deg'); "
+        "sys.exit(3)"
+    )
+    monkeypatch.setattr(
+        stack, "console_command", lambda _name: [sys.executable, "-c", script, str(tries)]
+    )
+    mission = load_mission("indoor")
+    s = stack.EmulatedStack(mission, tmp_path, routers=False)
+    s.imu_pty = "/dev/null"
+
+    class Emu:
+        returncode = None
+
+    cfg = tmp_path / "swing-sensor.toml"
+    s._calibrate(cfg, Emu())  # type: ignore[arg-type]
+    assert tries.read_text() == "x" * stack.CALIBRATION_ATTEMPTS
+    from sim_bridge.config import EmulatorConfig
+
+    imu = EmulatorConfig.from_dict(mission.raw.get("emulator"), source=mission.source).imu
+    want = math.radians(imu.mounting_offset_deg + imu.bias_deg)
+    assert load_config(cfg).calibration.offset_rad == pytest.approx(want)
+    err = capsys.readouterr().err
+    assert "calibration refused 3 times" in err and "cargo not still" in err

@@ -404,6 +404,9 @@ class MissionRunner:
         abort_action = config.policy.abort_action
         outcome, reason = Outcome.COMPLETED, ""
         try:
+            # The controller's first construction imports and builds its model (60 ms, more
+            # on a loaded machine): on the ground, off the loop, not when offboard starts.
+            await asyncio.to_thread(make_controller, self.controller_name, m)
             seq.enter(Phase.PREFLIGHT)
             await seq.fly(await pre.run())
         except PreflightError as e:

@@ -32,13 +32,13 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.controllers import Controller
-from groundstation.core.references import PlannedReference, Reference
+from groundstation.core.references import Hold, PlannedReference, Reference
 from groundstation.errors import MissionError, TwinLiftError
 from groundstation.flight.config import AbortAction, FlightConfig, PolicyAction, TakeoffMode
 from groundstation.flight.loop import TickResult
@@ -151,6 +151,22 @@ class FlightLoop(Protocol):
 
 #: Builds the control loop once preflight has passed (it flies preflight's thrust models).
 LoopFactory = Callable[[PreflightReport], FlightLoop]
+_T = TypeVar("_T")
+
+
+async def _off_loop(
+    wait: Callable[[Callable[[], bool], float, str], Awaitable[Any]],
+    work: Awaitable[_T],
+    what: str,
+) -> _T:
+    """``work`` (a worker's), waited for by ``wait`` (stop requests and checks served)."""
+    task = asyncio.ensure_future(work)
+    try:
+        await wait(task.done, PLAN_TIMEOUT_S, what)
+        return task.result()
+    finally:
+        if not task.done():
+            task.cancel()  # (the worker finishes on its own; its result is dropped)
 
 
 def _vec(x: ArrayLike) -> list[float]:
@@ -211,10 +227,8 @@ class PhaseSequencer:
 
     Parameters
     ----------
-    mission
-        The mission (start, target, waypoints, duration).
-    config
-        The flight tables.
+    mission, config
+        The mission (start, target, waypoints, duration) and the flight tables.
     vehicles
         Both vehicle links.
     log
@@ -224,13 +238,11 @@ class PhaseSequencer:
     make_loop
         Builds the control loop when offboard starts.
     transport
-        Plans the transport's reference; default: the mission's kind, the ``[limits]``
-        geofence.
+        Plans the transport's reference (default: the mission's kind, ``[limits]``'s fence).
     watch
         The station's own checks of both vehicles (default: with the mission's policy).
     planner
-        Where the transport's reference is planned at its start (default: a thread; the
-        flight app gives one with a process of its own, :class:`ReferencePlanner`).
+        Plans and designs off the loop (:class:`ReferencePlanner`; default: in a thread).
     """
 
     def __init__(
@@ -352,10 +364,17 @@ class PhaseSequencer:
 
     # -- the control loop ---------------------------------------------------------------------
 
-    def _start_loop(self, preflight: PreflightReport, xi1_d: Vec, xi2_d: Vec) -> FlightLoop:
+    async def _start_loop(self, preflight: PreflightReport, xi1_d: Vec, xi2_d: Vec) -> FlightLoop:
+        # Its first controller designed off the loop (antiswing's first design in the loop
+        # stalled it 0.4 s on a loaded machine: stale swing samples).
+        work = self.planner.holding(self.transport, np.concatenate([xi1_d, xi2_d]))
+        held = await _off_loop(self.wait, work, "the first design")
         loop = self.make_loop(preflight)
         loop.phase = self.state.phase
-        loop.set_target(xi1_d, xi2_d)
+        if held is not None:
+            loop.restart(controller=held, reference=Hold(xi1_d, xi2_d))
+        else:
+            loop.set_target(xi1_d, xi2_d)
         self.loop = loop
         self._loop_task = LoopTask(loop)
         return loop
@@ -412,7 +431,7 @@ class PhaseSequencer:
         # flight.climb_speed_mps: never a step the controller would answer with a jerk.
         hold1, hold2 = (_position(v).copy() for v in self.vehicles)
         self.enter(Phase.OFFBOARD, target_xi1=_vec(hold1), target_xi2=_vec(hold2))
-        loop = self._start_loop(preflight, hold1, hold2)
+        loop = await self._start_loop(preflight, hold1, hold2)
         if on_ground:
             # On the ground the cargo rests: limits on swing do not apply yet.
             loop.enforce_limits = False
@@ -446,17 +465,13 @@ class PhaseSequencer:
 
         :class:`StopFlight` (``policy.abort_action``) if it cannot be planned there.
         """
-        task = asyncio.ensure_future(self.planner.prepare(self.transport, start))
         try:
-            await self.wait(task.done, PLAN_TIMEOUT_S, "planning the transport's reference")
-            return task.result()
+            work = self.planner.prepare(self.transport, start)
+            return await _off_loop(self.wait, work, "planning the transport's reference")
         except MissionError as e:
             raise StopFlight(
                 PolicyAction.ABORT, self.config.policy.abort_action, f"reference: {e}"
             ) from e
-        finally:
-            if not task.done():
-                task.cancel()  # (the thread finishes on its own; its result is dropped)
 
     async def _transport(self, loop: FlightLoop) -> None:
         """Transport (time zero of Table I, a fresh controller as offline), then hover."""

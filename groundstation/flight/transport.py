@@ -133,6 +133,16 @@ class TransportPlan:
             spare.set_reference(Hold(self.mission.target.xi1, self.mission.target.xi2))
         return PreparedTransport(planned, fresh)
 
+    def holding(self, xi: ArrayLike) -> Controller | None:
+        """A fresh controller holding the formation ``xi`` (6), its designs made; ``None``
+        without a controller. Slow for ``antiswing`` (a Riccati solve): off the loop."""
+        if self.controller is None:
+            return None
+        x = np.asarray(xi, dtype=float).reshape(6)
+        fresh = make_controller(self.controller, self.mission)
+        fresh.set_reference(Hold(x[:3], x[3:]))
+        return fresh
+
     def describe(self, planned: PlannedReference, start: ArrayLike) -> dict[str, Any]:
         """What the log keeps of a planned reference: enough to plan it again exactly."""
         spec = mission_spec(self.mission, self.kind)
@@ -165,13 +175,18 @@ def _prepare(plan: TransportPlan, start: Vec) -> PreparedTransport:
     return plan.prepare(start)
 
 
+def _holding(plan: TransportPlan, xi: Vec) -> Controller | None:
+    return plan.holding(xi)
+
+
 def _warm() -> int:
     # The planner's process imports everything planning needs before the flight needs it.
     return 0
 
 
 class ReferencePlanner:
-    """Runs :meth:`TransportPlan.prepare` away from the control loop's interpreter.
+    """Runs :meth:`TransportPlan.prepare` (and :meth:`~TransportPlan.holding`) away from
+    the control loop's interpreter.
 
     Planning and the controller's designs take 0.05-0.5 s of CPU in Python and numpy. In a
     thread of the flight app they hold the interpreter's lock against the event loop, and
@@ -215,6 +230,19 @@ class ReferencePlanner:
             self.fallback = f"planner process died ({e}): planning in a thread"
             self._pool = None
             return await asyncio.to_thread(plan.prepare, start)
+
+    async def holding(self, plan: TransportPlan, xi: Vec) -> Controller | None:
+        """``plan.holding(xi)`` in the worker process (or a thread): the controller the
+        control loop starts with, designed before the loop runs."""
+        pool = self._pool
+        if pool is None:
+            return await asyncio.to_thread(plan.holding, xi)
+        try:
+            return await asyncio.get_running_loop().run_in_executor(pool, _holding, plan, xi)
+        except concurrent.futures.process.BrokenProcessPool as e:
+            self.fallback = f"planner process died ({e}): planning in a thread"
+            self._pool = None
+            return await asyncio.to_thread(plan.holding, xi)
 
     def close(self) -> None:
         """Stop the worker process (a plan still running is dropped)."""

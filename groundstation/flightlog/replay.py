@@ -57,6 +57,7 @@ if TYPE_CHECKING:
     from groundstation.core.references import Reference
 
 __all__ = [
+    "RERUN_TOLERANCE_N",
     "ReplayError",
     "FlightSeries",
     "ReplayResult",
@@ -392,6 +393,11 @@ def _num(x: Any) -> float:
 
 
 # --------------------------------------------------------------------------- re-run
+
+
+#: A re-run within this (N) of the log flies the same controller: the designs of the
+#: antiswing controller (LAPACK) can differ in their last bit between processes.
+RERUN_TOLERANCE_N = 1e-9
 
 
 @dataclass(frozen=True)

@@ -125,13 +125,20 @@ def run(args: argparse.Namespace) -> int:
 
 def _rerun_text(log: FlightLog) -> str:
     from groundstation.errors import TwinLiftError
-    from groundstation.flightlog.replay import rerun_controller
+    from groundstation.flightlog.replay import RERUN_TOLERANCE_N, rerun_controller
 
     try:
         rr = rerun_controller(log)
     except TwinLiftError as exc:
         return f"  re-run: not possible: {exc}"
-    same = "identical" if rr.max_abs_difference_n == 0.0 else "DIFFERENT"
+    # antiswing's gains come from LAPACK, whose last bit may differ between processes (the
+    # flight designs in its planner process): equal to 1e-9 N is the same controller.
+    if rr.max_abs_difference_n == 0.0:
+        same = "identical"
+    elif rr.max_abs_difference_n <= RERUN_TOLERANCE_N:
+        same = "identical to rounding"
+    else:
+        same = "DIFFERENT"
     return (
         f"  re-run through {rr.controller}: {rr.ticks} ticks, outputs {same} "
         f"(max |du| {rr.max_abs_difference_n:.3g} N)"
