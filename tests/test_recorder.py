@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from groundstation.flightlog import scene
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.encoding import validate_message
 from groundstation.flightlog.errors import (
@@ -205,8 +206,14 @@ def test_file_is_plain_mcap_json_with_jsonschema_for_foxglove(tmp_path: Path):
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        channels = {c.topic: c for c in summary.channels.values()}
+        every = {c.topic: c for c in summary.channels.values()}
+        # Every TwinLift channel as JSON, and Foxglove's well-known ones beside them (protobuf).
+        derived = {t for t, c in every.items() if c.metadata.get("derived") == "true"}
+        assert derived == {ch.topic for ch in scene.DERIVED}
+        channels = {t: c for t, c in every.items() if t not in derived}
         assert set(channels) == set(logschema.TOPICS)
+        for s in summary.schemas.values():
+            assert " " not in s.name, s.name
         for ch in channels.values():
             assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
@@ -216,8 +223,9 @@ def test_file_is_plain_mcap_json_with_jsonschema_for_foxglove(tmp_path: Path):
         assert truth.metadata["truth"] == "true"
         assert "truth" in summary.schemas[truth.schema_id].name.lower()
         assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
-        for _schema, _channel, message in reader.iter_messages():
-            json.loads(message.data)  # strict JSON: no NaN tokens
+        for _schema, channel, message in reader.iter_messages():
+            if channel.topic not in derived:
+                json.loads(message.data)  # strict JSON: no NaN tokens
 
 
 @pytest.mark.parametrize(

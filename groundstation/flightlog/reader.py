@@ -190,6 +190,8 @@ class _Collector:
         topics: dict[str, TopicLog] = {}
         decode_errors = 0
         for cid, channel in self.channels.items():
+            if channel.message_encoding != logschema.MESSAGE_ENCODING:
+                continue  # Foxglove's protobuf channels: derived, for viewers only
             schema = self.schemas.get(channel.schema_id)
             times, datas, seqs = self.raw.get(cid, ([], [], []))
             t = np.asarray(times, dtype=np.int64)

@@ -52,8 +52,9 @@ from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.encoding import encode_message, validate_message
 from groundstation.flightlog.errors import RecorderError, UnknownTopicError
 from groundstation.flightlog.provenance import Provenance
+from groundstation.flightlog.scene import DERIVED, SceneBuilder
 from groundstation.flightlog.schema import ChannelSpec
-from groundstation.flightlog.sink import LogClock
+from groundstation.flightlog.sink import LiveTap, LogClock
 
 if TYPE_CHECKING:
     from groundstation.missions import Mission
@@ -133,6 +134,27 @@ class _ChunkWriter(Protocol):
     def finish(self) -> None: ...
 
 
+def _derived_channels(writer: Writer, live: LiveTap | None) -> tuple[SceneBuilder, dict[str, int]]:
+    """Register the Foxglove channels (:mod:`~groundstation.flightlog.scene`) with ``writer``."""
+    ids: dict[str, int] = {}
+    schema_ids: dict[str, int] = {}
+    for ch in DERIVED:
+        schema = ch.schema
+        if schema.name not in schema_ids:
+            schema_ids[schema.name] = writer.register_schema(
+                name=schema.name, encoding=schema.encoding, data=bytes(schema.data)
+            )
+        ids[ch.topic] = writer.register_channel(
+            topic=ch.topic,
+            message_encoding=schema.encoding,
+            schema_id=schema_ids[schema.name],
+            metadata={"description": ch.description, "derived": "true"},
+        )
+        if live is not None:
+            live.advertise(ch.topic, schema.name, schema.encoding, bytes(schema.data), schema.encoding)
+    return SceneBuilder(), ids
+
+
 class _McapFile:
     """One open MCAP log: the file and its writer. Not thread-safe: the recorder locks.
 
@@ -145,8 +167,10 @@ class _McapFile:
         specs: Sequence[ChannelSpec],
         compression: str,
         metadata: dict[str, str],
+        live: LiveTap | None = None,
     ) -> None:
         self.file = file
+        self.live = live
         # Chunks are cut by time (flush), not by size: 1 s at 100 Hz is ~0.3 MB. All
         # indexes: the TypeScript reader Foxglove uses rejects chunk indexes without
         # message indexes (measured with @mcap/core 2.2).
@@ -172,6 +196,14 @@ class _McapFile:
                 schema_id=schema_ids[spec.schema_name],
                 metadata=spec.channel_metadata(),
             )
+            if live is not None:
+                live.advertise(
+                    spec.topic, spec.schema_name, logschema.SCHEMA_ENCODING,
+                    json.dumps(spec.schema).encode(), logschema.MESSAGE_ENCODING,
+                )
+        self.topics = {cid: topic for topic, cid in self.channel_ids.items()}
+        self.scene, self.derived_ids = _derived_channels(writer, live)
+        self._derived_seq = itertools.count(1)
         self.writer: _ChunkWriter = writer
         self._metadata(metadata)
 
@@ -184,6 +216,17 @@ class _McapFile:
         """One message into the chunk in memory."""
         cid, t, data, seq = item
         self.writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=t, sequence=seq)
+        topic = self.topics[cid]
+        if self.live is not None:
+            self.live.publish(topic, t, data)
+        # Foxglove's well-known messages, derived here on the writer's side, never in the tick.
+        for d_topic, d_t, d_data in self.scene.feed(topic, t, data):
+            self.writer.add_message(
+                channel_id=self.derived_ids[d_topic], log_time=d_t, data=d_data,
+                publish_time=d_t, sequence=next(self._derived_seq),
+            )
+            if self.live is not None:
+                self.live.publish(d_topic, d_t, d_data)
 
     def flush(self, stats: RecorderStats) -> None:
         """Compress and write the chunk; timed into ``stats``. Raises OSError/ValueError."""
@@ -332,6 +375,9 @@ class FlightRecorder:
         dropped (and counted): a stuck disk must not eat the memory.
     register_atexit
         Close the file on interpreter exit if the caller did not.
+    live
+        Also send every message written, and the Foxglove messages derived from them, to
+        this tap (a live Foxglove server), from the writer's thread every 50 ms.
     """
 
     #: Messages handed to the MCAP writer between two yields of the interpreter lock.
@@ -360,6 +406,7 @@ class FlightRecorder:
         background: bool = True,
         max_queued: int = 200_000,
         register_atexit: bool = True,
+        live: LiveTap | None = None,
     ) -> None:
         _check_options(path is not None or log_dir is not None, flush_interval_s, compression)
         self._requested_path = Path(path) if path is not None else None
@@ -382,6 +429,7 @@ class FlightRecorder:
         self._background = background
         self._max_queued = int(max_queued)
         self._register_atexit = register_atexit
+        self._live = live
 
         self.path: Path | None = None
         self.stats = RecorderStats(messages={t: 0 for t in self._specs})
@@ -446,7 +494,8 @@ class FlightRecorder:
             self.path, file = _open_exclusive(target, unique=True)
         try:
             metadata = self.provenance.metadata(now, clock.wall0_ns)
-            self._mcap = _McapFile(file, list(self._specs.values()), self._compression, metadata)
+            specs = list(self._specs.values())
+            self._mcap = _McapFile(file, specs, self._compression, metadata, self._live)
         except BaseException:
             file.close()
             raise
@@ -457,8 +506,10 @@ class FlightRecorder:
             self._atexit_cb = functools.partial(_close_at_exit, weakref.ref(self))
             atexit.register(self._atexit_cb)
         if self._background:
+            # Live: hand messages on every 50 ms (the chunk is still written once per interval).
+            interval = min(self.flush_interval_s, 0.05) if self._live else self.flush_interval_s
             self._flusher = _FlushThread(
-                f"recorder:{self.path.name}", self.flush_interval_s, self._flush_queued, self._fail
+                f"recorder:{self.path.name}", interval, self._flush_queued, self._fail
             )
         return self
 
@@ -661,7 +712,8 @@ class FlightRecorder:
         with self._locked():
             if self._queue and not self._closed:
                 self._drain_locked(yield_gil=True)
-                self._flush_locked()
+                if time.monotonic() - self._last_flush >= 0.9 * self.flush_interval_s:
+                    self._flush_locked()
 
     def _stop_flusher(self, *, wait: bool = False) -> None:
         if self._flusher is not None:

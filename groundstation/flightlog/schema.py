@@ -313,7 +313,9 @@ MISSION_EVENT_SCHEMA: Final = _schema(
 )
 
 TRUTH_SCHEMA: Final = _schema(
-    "twinlift.Truth (emulator ground truth)",
+    # Was "twinlift.Truth (emulator ground truth)" (a name with spaces) before issue 13;
+    # readers find channels by topic, so older logs read the same.
+    "twinlift.Truth",
     "GROUND TRUTH from the emulator's physics world: never seen by the controller.",
     {
         "t_sim_s": _num("simulation time, s"),

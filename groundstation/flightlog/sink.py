@@ -23,7 +23,7 @@ from typing import Any, Protocol
 
 from groundstation.flightlog import schema as logschema
 
-__all__ = ["LogClock", "LogSink", "NullSink"]
+__all__ = ["LiveTap", "LogClock", "LogSink", "NullSink"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +87,29 @@ class LogSink(Protocol):
 
     def close(self, reason: str = "normal") -> None:
         """Write everything taken, then end the log (idempotent)."""
+        ...
+
+
+class LiveTap(Protocol):
+    """Where the log writer also sends every message it writes (a live Foxglove server).
+
+    Called from the writer's thread, never from the control tick: ``advertise`` once per
+    channel when the log opens, ``publish`` for every message written.
+    """
+
+    def advertise(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+    ) -> None:
+        """Make ``topic`` known (its schema and encoding)."""
+        ...
+
+    def publish(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Send one message, encoded as the channel says."""
         ...
 
 
