@@ -444,7 +444,11 @@ def _controllers(value: str) -> list[str]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation sim``."""
     from groundstation.core.controllers import CONTROLLERS
-    from groundstation.flight.fly_cli import add_realtime_argument, add_reference_argument
+    from groundstation.flight.fly_cli import (
+        add_foxglove_argument,
+        add_realtime_argument,
+        add_reference_argument,
+    )
 
     parser.add_argument("mission", help="built-in mission name (indoor, outdoor) or a TOML file")
     parser.add_argument(
@@ -474,6 +478,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print results and Table I as JSON")
     add_realtime_argument(parser)
+    add_foxglove_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -484,6 +489,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.flight.fly_cli import (
         FlightFigures,
         check_reference,
+        foxglove_server,
         print_result,
         result_doc,
         with_realtime,
@@ -504,29 +510,32 @@ def run(args: argparse.Namespace) -> int:
     controllers = args.controller if isinstance(args.controller, list) else [args.controller]
     results: list[FlightResult] = []
     figures: list[FlightFigures] = []
-    for name in controllers:
-        try:
-            result = asyncio.run(
-                fly_emulated(
-                    mission,
-                    name,
-                    reference=args.reference,
-                    log_dir=args.log_dir,
-                    view=not args.no_view,
-                    routers=not args.no_routers,
-                    mirror_base_port=args.mirror_base_port,
-                    realtime_priority=args.realtime_priority,
-                    insecure=args.insecure,
+    with contextlib.ExitStack() as stack:
+        live = stack.enter_context(foxglove_server(args.foxglove, "groundstation sim"))
+        for name in controllers:
+            try:
+                result = asyncio.run(
+                    fly_emulated(
+                        mission,
+                        name,
+                        reference=args.reference,
+                        log_dir=args.log_dir,
+                        view=not args.no_view,
+                        routers=not args.no_routers,
+                        mirror_base_port=args.mirror_base_port,
+                        realtime_priority=args.realtime_priority,
+                        insecure=args.insecure,
+                        on_runner=lambda runner, _stack: setattr(runner, "live", live),
+                    )
                 )
-            )
-        except (SimError, ChildProcessError) as e:
-            print(f"groundstation sim: {e}", file=sys.stderr)
-            return 1
-        results.append(result)
-        if not args.json:
-            figures.append(print_result(result))
-        if not result.ok and "operator stop" in result.reason:
-            break
+            except (SimError, ChildProcessError) as e:
+                print(f"groundstation sim: {e}", file=sys.stderr)
+                return 1
+            results.append(result)
+            if not args.json:
+                figures.append(print_result(result))
+            if not result.ok and "operator stop" in result.reason:
+                break
     if args.json:
         docs = [result_doc(r) for r in results]
         print(json.dumps(docs if len(docs) > 1 else docs[0], indent=2))

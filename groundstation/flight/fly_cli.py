@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
 import json
 import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -22,6 +24,8 @@ from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, FlightConfigError
 from groundstation.flight.phases import Phase
 from groundstation.flight.runner import FlightResult, MissionRunner
+from groundstation.flightlog.live import DEFAULT_PORT, FoxgloveServer
+from groundstation.flightlog.sink import LiveTap
 from groundstation.missions import Mission
 
 if TYPE_CHECKING:
@@ -38,6 +42,8 @@ __all__ = [
     "result_doc",
     "print_result",
     "add_realtime_argument",
+    "add_foxglove_argument",
+    "foxglove_server",
     "with_realtime",
     "with_insecure",
     "add_arguments",
@@ -59,12 +65,14 @@ async def fly(
     view: bool = True,
     config: FlightConfig | None = None,
     install_signals: bool = True,
+    live: LiveTap | None = None,
 ) -> FlightResult:
     """Fly ``mission`` with ``controller`` (``reference``: the transport's kind, else the
-    mission's); Ctrl-C and SIGTERM end the flight safely."""
+    mission's); Ctrl-C and SIGTERM end the flight safely; ``live``: also stream it there."""
     runner = MissionRunner(
         mission, controller, reference=reference, config=config, log_dir=log_dir, view=view
     )
+    runner.live = live
     loop = asyncio.get_running_loop()
     installed = []
     if install_signals:
@@ -79,6 +87,34 @@ async def fly(
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
+
+
+def add_foxglove_argument(parser: argparse.ArgumentParser) -> None:
+    """``--foxglove[=PORT]``: stream the flight live to Foxglove."""
+    parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"stream the flight live over Foxglove's WebSocket protocol on 127.0.0.1:PORT "
+        f"(PORT defaults to {DEFAULT_PORT}); open ws://127.0.0.1:PORT in Foxglove",
+    )
+
+
+@contextlib.contextmanager
+def foxglove_server(port: int | None, prog: str) -> Iterator[FoxgloveServer | None]:
+    """The live Foxglove server of ``--foxglove`` (None without it); says where it listens."""
+    if port is None:
+        yield None
+        return
+    server = FoxgloveServer(port)
+    print(f"{prog}: Foxglove live at {server.url}", file=sys.stderr, flush=True)
+    try:
+        yield server
+    finally:
+        server.close()
 
 
 def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
@@ -170,6 +206,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the vehicles' routers must run --insecure too)",
     )
     add_realtime_argument(parser)
+    add_foxglove_argument(parser)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -275,15 +312,17 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2
-    result = asyncio.run(
-        fly(
-            mission,
-            args.controller,
-            reference=args.reference,
-            log_dir=args.log_dir,
-            view=not args.no_view,
-            config=config,
+    with foxglove_server(args.foxglove, "groundstation fly") as live:
+        result = asyncio.run(
+            fly(
+                mission,
+                args.controller,
+                reference=args.reference,
+                log_dir=args.log_dir,
+                view=not args.no_view,
+                config=config,
+                live=live,
+            )
         )
-    )
     print_result(result, as_json=args.json)
     return 0 if result.ok else 1

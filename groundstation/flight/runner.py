@@ -60,7 +60,7 @@ from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.recorder import FlightRecorder
-from groundstation.flightlog.sink import LogSink, NullSink
+from groundstation.flightlog.sink import LiveTap, LogSink, NullSink
 from groundstation.missions import Mission
 
 __all__ = [
@@ -235,6 +235,8 @@ class MissionRunner:
         self.loop: ControlLoop | None = None
         self.sequencer: PhaseSequencer | None = None
         self.preflight: Preflight | None = None
+        #: Where the log writer also sends the flight live (a Foxglove server), if anywhere.
+        self.live: LiveTap | None = None
         self._vehicles: Sequence[RunnerVehicle] = ()
 
     @property
@@ -299,6 +301,7 @@ class MissionRunner:
             self.controller_name,
             log_dir=self.log_dir,
             extra_metadata={"links": json.dumps(links), "reference": self.transport.kind_name},
+            live=self.live,
         ) as rec:
             yield rec
 

@@ -151,7 +151,9 @@ def _derived_channels(writer: Writer, live: LiveTap | None) -> tuple[SceneBuilde
             metadata={"description": ch.description, "derived": "true"},
         )
         if live is not None:
-            live.advertise(ch.topic, schema.name, schema.encoding, bytes(schema.data), schema.encoding)
+            live.advertise(
+                ch.topic, schema.name, schema.encoding, bytes(schema.data), schema.encoding
+            )
     return SceneBuilder(), ids
 
 
@@ -198,8 +200,11 @@ class _McapFile:
             )
             if live is not None:
                 live.advertise(
-                    spec.topic, spec.schema_name, logschema.SCHEMA_ENCODING,
-                    json.dumps(spec.schema).encode(), logschema.MESSAGE_ENCODING,
+                    spec.topic,
+                    spec.schema_name,
+                    logschema.SCHEMA_ENCODING,
+                    json.dumps(spec.schema).encode(),
+                    logschema.MESSAGE_ENCODING,
                 )
         self.topics = {cid: topic for topic, cid in self.channel_ids.items()}
         self.scene, self.derived_ids = _derived_channels(writer, live)
@@ -222,8 +227,11 @@ class _McapFile:
         # Foxglove's well-known messages, derived here on the writer's side, never in the tick.
         for d_topic, d_t, d_data in self.scene.feed(topic, t, data):
             self.writer.add_message(
-                channel_id=self.derived_ids[d_topic], log_time=d_t, data=d_data,
-                publish_time=d_t, sequence=next(self._derived_seq),
+                channel_id=self.derived_ids[d_topic],
+                log_time=d_t,
+                data=d_data,
+                publish_time=d_t,
+                sequence=next(self._derived_seq),
             )
             if self.live is not None:
                 self.live.publish(d_topic, d_t, d_data)

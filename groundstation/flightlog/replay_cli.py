@@ -8,6 +8,7 @@ The data comes from :mod:`groundstation.flightlog.replay` (Table I of a log),
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import LogReadError, ReplayError
+from groundstation.flightlog.live import DEFAULT_PORT
 from groundstation.flightlog.plots import plot_flight
 from groundstation.flightlog.reader import FlightLog, channel_rates, check_channel_rates
 from groundstation.flightlog.replay import ReplayResult, flight_tables
@@ -41,6 +43,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--rates",
         action="store_true",
         help="also list every channel's messages and rate against its expected rate",
+    )
+    parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"serve the (first) log over Foxglove's WebSocket protocol on 127.0.0.1:PORT "
+        f"(PORT defaults to {DEFAULT_PORT}) at its recorded pace, over and over, until Ctrl-C",
     )
     parser.add_argument(
         "--rerun",
@@ -89,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
     """``groundstation replay``: 0, 1 (a log without what Table I needs) or 2 (unreadable)."""
     from groundstation.core.metrics import format_table
 
+    if getattr(args, "foxglove", None) is not None:
+        return _serve(args.logs, args.foxglove)
     results: list[ReplayResult] = []
     status = 0
     for path in args.logs:
@@ -121,6 +135,29 @@ def run(args: argparse.Namespace) -> int:
         print()
         print(format_table(rows))
     return status
+
+
+def _serve(logs: Sequence[str], port: int) -> int:
+    """``replay LOG --foxglove``: serve the log until stopped (Ctrl-C: 0; unreadable: 2)."""
+    from groundstation.flightlog.live import FoxgloveServer, load_flight, serve_log
+
+    try:
+        flight = load_flight(logs[0])
+    except LogReadError as exc:
+        print(f"groundstation replay: {exc}", file=sys.stderr)
+        return 2
+    if len(logs) > 1:
+        print(f"groundstation replay: serving {logs[0]} only", file=sys.stderr)
+    with FoxgloveServer(port) as server:
+        derived = " (Foxglove channels derived: an older log)" if flight.derived else ""
+        print(
+            f"groundstation replay: serving {logs[0]}{derived} at {server.url}; Ctrl-C stops",
+            file=sys.stderr,
+            flush=True,
+        )
+        with contextlib.suppress(KeyboardInterrupt):
+            serve_log(flight, server)
+    return 0
 
 
 def _rerun_text(log: FlightLog) -> str:

@@ -125,12 +125,15 @@ def _vec3(value: Any) -> tuple[float, float, float] | None:
 
 def _quat(value: Any) -> fm.Quaternion:
     """``[w, x, y, z]`` (TwinLift) as a Foxglove quaternion; identity if unknown."""
-    if isinstance(value, list | tuple) and len(value) == 4:
-        if all(isinstance(v, int | float) and math.isfinite(v) for v in value):
-            w, x, y, z = (float(v) for v in value)
-            n = math.sqrt(w * w + x * x + y * y + z * z)
-            if n > 1e-9:
-                return fm.Quaternion(x=x / n, y=y / n, z=z / n, w=w / n)
+    if (
+        isinstance(value, list | tuple)
+        and len(value) == 4
+        and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
+    ):
+        w, x, y, z = (float(v) for v in value)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n > 1e-9:
+            return fm.Quaternion(x=x / n, y=y / n, z=z / n, w=w / n)
     return fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
 
@@ -519,7 +522,9 @@ class SceneBuilder:
             for i, path in enumerate(self._paths)
             if len(path) >= 2
         ]
-        entities.append(fm.SceneEntity(timestamp=stamp, frame_id=WORLD, id="reference", lines=lines))
+        entities.append(
+            fm.SceneEntity(timestamp=stamp, frame_id=WORLD, id="reference", lines=lines)
+        )
         if self._fence is not None:
             entities.append(
                 fm.SceneEntity(

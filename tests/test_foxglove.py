@@ -1,0 +1,323 @@
+"""Foxglove: the well-known messages in the written log, the live server, a log served again."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import struct
+import threading
+from pathlib import Path
+
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from groundstation.flightlog import scene
+from groundstation.flightlog.live import FoxgloveServer, load_flight, serve_log
+from groundstation.flightlog.reader import read_log
+from groundstation.flightlog.recorder import FlightRecorder
+
+NS = 1_000_000_000
+FENCE = [[-3.0, -3.0, 0.0], [3.0, 3.0, 4.0]]
+TARGETS = ([1.0, 0.0, 2.0], [1.0, 1.5, 2.0])
+
+
+def write_flight(path: Path, seconds: float = 3.0, live: FoxgloveServer | None = None) -> None:
+    """A 100 Hz flight with every input the scene draws: telemetry, truth, u, events."""
+    with FlightRecorder(path, mission="indoor", controller="adaptive", live=live) as rec:
+        base = rec.now_ns()
+        rec.event("phase", base, phase="takeoff")
+        rec.event(
+            "phase",
+            base + NS // 2,
+            phase="transport",
+            target_xi1=TARGETS[0],
+            target_xi2=TARGETS[1],
+            reference={"kind": "step", "start": [0.0] * 6, "geofence": FENCE},
+        )
+        rec.event("warning", base + NS, message="links: MAVLink signing OFF")
+        for k in range(int(seconds * 100)):
+            t = base + k * 10_000_000
+            s = k / 100
+            p1 = [0.1 * s, 0.0, 2.0]
+            p2 = [0.1 * s, 1.5, 2.0]
+            yaw = 0.1 * s
+            q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            for i, p in enumerate((p1, p2), 1):
+                rec.record(
+                    f"/vehicle{i}/telemetry",
+                    t,
+                    {"vehicle": i, "position": p, "velocity": [0.1, 0, 0], "attitude": q},
+                )
+            rec.record(
+                "/control/input",
+                t,
+                {
+                    "t": s,
+                    "xi1": p1,
+                    "xi2": p2,
+                    "v1": [0, 0, 0],
+                    "v2": [0, 0, 0],
+                    "swing_angle": 0.0,
+                    "swing_rate": 0.0,
+                    "xi1_d": [0.2 * s, 0.0, 2.0],
+                    "xi2_d": [0.2 * s, 1.5, 2.0],
+                },
+            )
+            rec.record(
+                "/control/output",
+                t,
+                {
+                    "t": s,
+                    "controller": "adaptive",
+                    "thrust_vectors": [0.5, 0.0, 15.0, 0.0, -0.5, 15.0],
+                    "setpoints": [],
+                },
+            )
+            rec.record(
+                "/truth",
+                t,
+                {
+                    "xi1": p1,
+                    "xi2": p2,
+                    "attitude1": q,
+                    "attitude2": q,
+                    "cargo_position": [0.1 * s, 0.75, 1.2],
+                    "swing_angle": 0.0,
+                    "cable_tensions": [4.0 + s, 4.0],
+                },
+            )
+        rec.event("abort", base + 3 * NS, reason="operator")
+
+
+def message_class(name: str, data: bytes):
+    """The protobuf class of a schema as the log holds it (a FileDescriptorSet)."""
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(data).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+@pytest.fixture(scope="module")
+def flight_log(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("fox") / "flight.mcap"
+    write_flight(path)
+    return path
+
+
+def test_every_well_known_message_in_the_log_fits_its_schema(flight_log):
+    decoded: dict[str, list] = {}
+    with open(flight_log, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for s in summary.schemas.values():
+            assert " " not in s.name
+        classes = {}
+        for sch, ch, msg in reader.iter_messages():
+            if not sch.name.startswith("foxglove."):
+                assert ch.message_encoding == "json"
+                continue
+            assert (sch.encoding, ch.message_encoding) == ("protobuf", "protobuf")
+            cls = classes.setdefault(sch.id, message_class(sch.name, sch.data))
+            m = cls.FromString(msg.data)
+            assert m.IsInitialized()
+            # Every byte is a field of the schema: re-encoding gives the bytes written.
+            assert m.SerializeToString(deterministic=True) == msg.data, ch.topic
+            decoded.setdefault(ch.topic, []).append(m)
+    assert set(decoded) == {c.topic for c in scene.DERIVED}
+    children = {m.child_frame_id for m in decoded[scene.TF_TOPIC]}
+    assert children == {"vehicle1", "vehicle2", "cargo"}
+    assert all(m.parent_frame_id == "world" for m in decoded[scene.TF_TOPIC])
+    # 25 Hz of a 3 s flight, per frame.
+    assert 60 <= sum(m.child_frame_id == "vehicle1" for m in decoded[scene.TF_TOPIC]) <= 80
+    ids = {e.id for m in decoded[scene.SCENE_TOPIC] for e in m.entities}
+    assert {"quadrotor1", "quadrotor2", "thrust1", "thrust2", "cable1", "cable2", "cargo"} <= ids
+    assert {"target", "reference", "geofence"} <= ids
+    last = {e.id: e for m in decoded[scene.SCENE_TOPIC] for e in m.entities}
+    assert len(last["geofence"].lines[0].points) == 24
+    assert len(last["reference"].lines) == 2 and len(last["reference"].lines[0].points) > 10
+    # The cable whose tension grew is redder than the other.
+    assert last["cable1"].lines[0].color.r > last["cable2"].lines[0].color.r
+    assert last["thrust1"].arrows[0].shaft_length > 0.3
+    assert all(len(m.poses) == 2 for m in decoded[scene.ESTIMATES_TOPIC])
+    assert all(len(m.poses) == 3 for m in decoded[scene.TRUTH_POSES_TOPIC])
+    logs = [(m.level, m.message) for m in decoded[scene.LOG_TOPIC]]
+    assert (2, "phase takeoff") in logs  # Info
+    assert (3, "warning: links: MAVLink signing OFF") in logs
+    assert (4, "abort: operator") in logs  # Error
+
+
+def test_the_twinlift_reader_skips_the_foxglove_channels(flight_log):
+    log = read_log(flight_log)
+    assert log.complete and log.decode_errors == 0 and log.note is None
+    assert not any(t.startswith("/foxglove/") for t in log.topics)
+
+
+def test_a_scene_input_that_cannot_be_drawn_is_ignored():
+    b = scene.SceneBuilder()
+    assert b.feed("/vehicle1/telemetry", 0, b"{not json") == []
+    assert b.feed("/vehicle1/telemetry", NS, b'{"position": [1, "x", 2]}') == []
+    assert b.feed("/swing/sample", 0, b"{}") == []
+
+
+# ------------------------------------------------------------------------------ the live server
+
+
+async def _client(port: int, want: set[str], n_messages: int, started: threading.Event):
+    """Connect with subprotocol foxglove.sdk.v1, subscribe to ``want``, collect messages."""
+    import websockets
+
+    channels: dict[int, dict] = {}
+    got: dict[str, list[bytes]] = {}
+    url = f"ws://127.0.0.1:{port}"
+    # (The SDK server does not answer the close handshake: do not wait the default 10 s.)
+    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], close_timeout=0.2) as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        first = json.loads(await ws.recv())
+        assert first["op"] == "serverInfo"
+        subscribed: dict[int, str] = {}
+        while sum(len(v) for v in got.values()) < n_messages:
+            frame = await asyncio.wait_for(ws.recv(), 20)
+            if isinstance(frame, str):
+                doc = json.loads(frame)
+                if doc["op"] == "advertise":
+                    for c in doc["channels"]:
+                        channels[c["id"]] = c
+                        if c["topic"] in want:
+                            sid = len(subscribed) + 1
+                            subscribed[sid] = c["topic"]
+                            sub = {"id": sid, "channelId": c["id"]}
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+                    if set(subscribed.values()) == want:
+                        started.set()
+                continue
+            assert frame[0] == 1  # message data: opcode, subscription, log time, payload
+            sid, _log_time = struct.unpack_from("<IQ", frame, 1)
+            got.setdefault(subscribed[sid], []).append(frame[13:])
+    return channels, got
+
+
+def test_live_server_advertises_every_channel_and_streams_messages(tmp_path):
+    with FoxgloveServer(port=0) as server:
+        want = {"/control/output", scene.TF_TOPIC, scene.SCENE_TOPIC}
+        started = threading.Event()
+        result: list = []
+
+        def client() -> None:
+            result.append(asyncio.run(_client(server.port, want, 60, started)))
+
+        th = threading.Thread(target=client)
+        th.start()
+        # The channels are advertised when the log opens; the client subscribes, then the
+        # flight starts (a recorder's open() advertises before anything is published).
+        rec = FlightRecorder(tmp_path / "live.mcap", live=server)
+        with rec:
+            assert started.wait(20), "the client never saw the channels advertised"
+            for k in range(300):
+                t = rec.now_ns() + k * 10_000_000
+                rec.record(
+                    "/vehicle1/telemetry",
+                    t,
+                    {"vehicle": 1, "position": [k, 0, 1], "velocity": [0, 0, 0]},
+                )
+                rec.record(
+                    "/vehicle2/telemetry",
+                    t,
+                    {"vehicle": 2, "position": [k, 1, 1], "velocity": [0, 0, 0]},
+                )
+                rec.record(
+                    "/control/output",
+                    t,
+                    {
+                        "t": k / 100,
+                        "controller": "pid",
+                        "thrust_vectors": [0, 0, 15, 0, 0, 15],
+                        "setpoints": [],
+                    },
+                )
+            rec.flush()
+            th.join(30)
+        assert not th.is_alive()
+    channels, got = result[0]
+    topics = {c["topic"]: c for c in channels.values()}
+    assert {"/control/output", "/truth", "/mission/event", scene.SCENE_TOPIC} <= set(topics)
+    assert topics["/control/output"]["schemaEncoding"] == "jsonschema"
+    assert topics[scene.TF_TOPIC]["schemaName"] == "foxglove.FrameTransform"
+    assert json.loads(got["/control/output"][0])["controller"] == "pid"
+    tf_cls = message_class("foxglove.FrameTransform", scene.DERIVED[0].schema.data)
+    assert tf_cls.FromString(got[scene.TF_TOPIC][0]).parent_frame_id == "world"
+
+
+def test_a_recorded_flight_is_served_again(flight_log):
+    flight = load_flight(flight_log)
+    assert not flight.derived  # the log has its Foxglove channels
+    assert scene.SCENE_TOPIC in flight.channels and "/control/output" in flight.channels
+    with FoxgloveServer(port=0) as server:
+        sleeps: list[float] = []
+        sent = serve_log(flight, server, speed=1000.0, loops=2, sleep=sleeps.append)
+        assert sent == 2 * len(flight.messages) and server.published == sent
+        assert sum(sleeps) < 1.0  # 3 s of flight at 1000 x
+
+
+def test_an_old_log_gets_its_scene_derived_when_served(tmp_path):
+    # A log with TwinLift channels only, as written before the Foxglove channels.
+    from mcap.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("twinlift.VehicleTelemetry", "jsonschema", b"{}")
+        cids = [w.register_channel(f"/vehicle{i}/telemetry", "json", sid) for i in (1, 2)]
+        for k in range(50):
+            for i, cid in enumerate(cids):
+                msg = {"vehicle": i + 1, "position": [k * 0.1, i, 1.0], "velocity": [0, 0, 0]}
+                t = k * 10_000_000 + i
+                w.add_message(cid, t, json.dumps(msg).encode(), t)
+        w.finish()
+    flight = load_flight(path)
+    assert flight.derived
+    topics = {topic for _, topic, _ in flight.messages}
+    assert {scene.TF_TOPIC, scene.SCENE_TOPIC, scene.ESTIMATES_TOPIC} <= topics
+
+
+def test_replay_cli_serves_a_log_until_stopped(flight_log):
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "groundstation"
+    proc = subprocess.Popen(
+        [str(exe), "replay", str(flight_log), "--foxglove=0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        m = re.search(r"at ws://127\.0\.0\.1:(\d+); Ctrl-C stops", line)
+        assert m, line
+        started = threading.Event()
+        # 3 s of flight: 300 control outputs a loop; more than one loop's worth proves it repeats.
+        _channels, got = asyncio.run(_client(int(m.group(1)), {"/control/output"}, 400, started))
+        assert len(got["/control/output"]) >= 400
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_fly_and_sim_take_foxglove_with_or_without_a_port():
+    from groundstation.cli import build_parser
+
+    for cmd in ("fly", "sim"):
+        argv = [cmd, "indoor"]
+        assert build_parser(argv).parse_args(argv).foxglove is None
+        argv = [cmd, "indoor", "--foxglove"]
+        assert build_parser(argv).parse_args(argv).foxglove == 8765
+        argv = [cmd, "indoor", "--foxglove=9000"]
+        assert build_parser(argv).parse_args(argv).foxglove == 9000
