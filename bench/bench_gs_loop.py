@@ -15,13 +15,16 @@ flight log's ``/control/timing`` channel, transport phase only:
 The stack signs the WiFi hop as ``groundstation sim`` does (the flight app's ground routers
 and the vehicles' routers, a key per vehicle); ``--insecure`` runs every router unsigned,
 ``--compare-signing`` flies each configuration both ways, alternating, and prints them
-side by side.
+side by side. ``--compare-foxglove`` flies each configuration with and without the live
+Foxglove server (``--foxglove``), with a WebSocket client in another process subscribed to
+every channel, alternating.
 
 Usage::
 
     .venv/bin/python bench/bench_gs_loop.py            # 100 Hz x 30 s, then 250 Hz x 60 s
     .venv/bin/python bench/bench_gs_loop.py --quick    # 100 Hz x 10 s, 250 Hz x 10 s
     .venv/bin/python bench/bench_gs_loop.py --only 100 --compare-signing
+    .venv/bin/python bench/bench_gs_loop.py --only 100 --compare-foxglove
 """
 
 from __future__ import annotations
@@ -63,12 +66,50 @@ def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
+#: A Foxglove client (another process): subscribes to every channel, counts what arrives.
+FOXGLOVE_CLIENT = """
+import asyncio, json, sys, websockets
+async def main(port):
+    n = 0
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  max_size=None) as ws:
+        async for frame in ws:
+            if isinstance(frame, str):
+                doc = json.loads(frame)
+                if doc["op"] == "advertise":
+                    subs = [{"id": c["id"], "channelId": c["id"]} for c in doc["channels"]]
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            else:
+                n += 1
+                if n % 5000 == 0:
+                    print(n, flush=True)
+asyncio.run(main(int(sys.argv[1])))
+"""
+
+
 async def one_run(
-    mission, routers: bool, log_dir: Path, rt: int | None = None, insecure: bool = False
+    mission,
+    routers: bool,
+    log_dir: Path,
+    rt: int | None = None,
+    insecure: bool = False,
+    foxglove: bool = False,
 ) -> dict:
     cpu: dict[str, float] = {}
+    server = client = None
+    if foxglove:
+        import subprocess
+
+        from groundstation.flightlog.live import FoxgloveServer
+
+        server = FoxgloveServer(0)
+        client = subprocess.Popen(
+            [sys.executable, "-c", FOXGLOVE_CLIENT, str(server.port)], stdout=subprocess.PIPE
+        )
 
     def on_runner(runner, _stack):
+        runner.live = server
+
         async def watch():
             while runner.phase != "transport":
                 await asyncio.sleep(0.005)
@@ -79,16 +120,23 @@ async def one_run(
 
         cpu["task"] = asyncio.ensure_future(watch())
 
-    result = await fly_emulated(
-        mission,
-        "adaptive",
-        log_dir=log_dir,
-        view=False,
-        routers=routers,
-        on_runner=on_runner,
-        realtime_priority=rt,
-        insecure=insecure,
-    )
+    try:
+        result = await fly_emulated(
+            mission,
+            "adaptive",
+            log_dir=log_dir,
+            view=False,
+            routers=routers,
+            on_runner=on_runner,
+            realtime_priority=rt,
+            insecure=insecure,
+        )
+    finally:
+        if client is not None:
+            client.kill()
+            client.wait()
+        if server is not None:
+            server.close()
     if result.log_path is None or "transport" not in result.phases:
         raise SystemExit(f"bench: flight did not reach transport: {result.outcome} {result.reason}")
     log = read_log(result.log_path)
@@ -127,6 +175,7 @@ async def one_run(
         "cpu_pct_one_core": cpu_pct,
         "outcome": result.outcome,
         "signing": "off (--insecure)" if insecure else ("on" if routers else "no routers"),
+        "foxglove": f"live, {server.published} messages sent" if server is not None else "off",
         "log": str(result.log_path),
     }
 
@@ -137,7 +186,7 @@ def show(r: dict) -> None:
 
     print(
         f"\n== {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks ({r['outcome']}), "
-        f"signing {r['signing']}"
+        f"signing {r['signing']}, Foxglove {r.get('foxglove', 'off')}"
     )
     print(f"tick period jitter |T - 1/f| ms : {q(r['jitter_ms'])}")
     print(f"wake-up lateness ms             : {q(r['lateness_ms'])}")
@@ -164,6 +213,11 @@ def main(argv=None) -> int:
     p.add_argument(
         "--compare-signing", action="store_true", help="each run signed and unsigned, alternating"
     )
+    p.add_argument(
+        "--compare-foxglove",
+        action="store_true",
+        help="each run without and with the live Foxglove server (a client subscribed)",
+    )
     args = p.parse_args(argv)
     runs = [(100.0, 10.0 if args.quick else 30.0), (250.0, 10.0 if args.quick else 60.0)]
     if args.only:
@@ -171,13 +225,19 @@ def main(argv=None) -> int:
     results = []
     with tempfile.TemporaryDirectory(prefix="twinlift-bench-") as tmp:
         ways = [False, True] if args.compare_signing else [args.insecure]
+        foxgloves = [False, True] if args.compare_foxglove else [False]
         for rate, dur in runs:
             mission = hold_mission(args.mission, rate, dur, Path(tmp))
-            for insecure in ways:
-                print(f"(load average {os.getloadavg()[0]:.2f} before this run)")
+            for insecure, fox in [(i, f) for i in ways for f in foxgloves]:
+                print(f"(load average {os.getloadavg()} before this run)")
                 r = asyncio.run(
                     one_run(
-                        mission, not args.no_routers, Path(tmp), args.realtime_priority, insecure
+                        mission,
+                        not args.no_routers,
+                        Path(tmp),
+                        args.realtime_priority,
+                        insecure,
+                        fox,
                     )
                 )
                 r.pop("log")

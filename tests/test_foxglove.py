@@ -321,3 +321,31 @@ def test_fly_and_sim_take_foxglove_with_or_without_a_port():
         assert build_parser(argv).parse_args(argv).foxglove == 8765
         argv = [cmd, "indoor", "--foxglove=9000"]
         assert build_parser(argv).parse_args(argv).foxglove == 9000
+
+
+def test_the_shipped_layout_is_the_generated_one_and_shows_what_the_log_holds():
+    from groundstation.flightlog import schema as logschema
+    from groundstation.flightlog.layout import layout_json
+
+    shipped = Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "twinlift-layout.json"
+    assert shipped.read_text() == layout_json()
+    doc = json.loads(shipped.read_text())
+    panels = []
+
+    def walk(node):
+        if node.get("type") == "panel":
+            panels.append(node)
+        for item in node.get("items", []):
+            walk(item["content"])
+
+    walk(doc["content"])
+    kinds = [p["panelType"] for p in panels]
+    assert sorted(kinds) == sorted(["ThreeDee", "Plot", "Plot", "Log"])
+    known = set(logschema.TOPICS) | {c.topic for c in scene.DERIVED}
+    for p in panels:
+        for series in p["config"].get("paths", []):
+            assert series["value"].split(".")[0] in known, series
+    three_d = next(p for p in panels if p["panelType"] == "ThreeDee")
+    assert three_d["config"]["topics"][scene.SCENE_TOPIC]["visible"] is True
+    log = next(p for p in panels if p["panelType"] == "Log")
+    assert log["config"]["topicToRender"] == scene.LOG_TOPIC
