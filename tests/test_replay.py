@@ -300,14 +300,16 @@ def test_plots_are_written(tmp_path, flight, capsys):
     path, _ = flight
     out_dir = tmp_path / "plots"
     assert cli_main(["replay", str(path), "--plot", str(out_dir)]) == 0
-    names = sorted(p.name for p in out_dir.iterdir())
+    own = out_dir / path.stem
+    names = sorted(p.name for p in own.iterdir())
     assert names == [
         "control_inputs.png",
         "drag_estimates.png",
         "position_errors.png",
         "swing_angle.png",
     ]
-    for png in out_dir.iterdir():
+    assert (out_dir / "swing.png").exists() and (out_dir / "swing.pdf").exists()
+    for png in own.iterdir():
         data = png.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, png.name
     assert "wrote" in capsys.readouterr().out

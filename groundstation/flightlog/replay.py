@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import ReplayError
 from groundstation.flightlog.reader import FlightLog, iter_messages, read_log
+from groundstation.flightlog.status import FlightStatus, flight_status
 
 if TYPE_CHECKING:
     from groundstation.core.metrics import FlightMetrics, TableOne
@@ -113,6 +114,8 @@ class ReplayResult:
     notes: list[str] = field(default_factory=list)
     #: transport metrics beyond Table I, per source
     metrics: dict[str, FlightMetrics] = field(default_factory=dict)
+    #: aborted, cut short, truncated, error window not covered (None: not judged)
+    status: FlightStatus | None = None
 
     @property
     def label(self) -> str:
@@ -132,6 +135,9 @@ class ReplayResult:
             "target_source": self.target_source,
             "notes": list(self.notes),
         }
+        if self.status is not None:
+            out["status"] = self.status.to_json()
+            out["log"]["status"] = "ok" if self.status.ok else self.status.tag
         return out
 
 
@@ -317,8 +323,19 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     for name, s in series.items():
         tables[name] = table_one(s.t, s.swing_angle, s.xi1, s.xi2, xi1_d, xi2_d, swing_t=s.swing_t)
         metrics[name] = _flight_metrics(log, s, t0, t_end, (xi1_d, xi2_d))
+    status = flight_status(log, t0, t_end)
     return ReplayResult(
-        log, tables, series, t0, t_end, t0_source, (xi1_d, xi2_d), target_source, notes, metrics
+        log,
+        tables,
+        series,
+        t0,
+        t_end,
+        t0_source,
+        (xi1_d, xi2_d),
+        target_source,
+        notes,
+        metrics,
+        status,
     )
 
 
@@ -326,9 +343,12 @@ def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, rows: Vec) -> V
     """``rows`` (one per message of ``topic``) in the window, interpolated onto ``t``."""
     times = log.topic(topic).times(t0)
     sel = _window(log.topic(topic).log_time_ns, t0, t_end)
-    tt, vv = _finite_rows(times[sel], rows[sel].reshape(int(sel.sum()), -1))
+    width = int(np.prod(rows.shape[1:])) if rows.ndim > 1 else 1
+    if not np.any(sel):  # a flight that ended before any message of the window
+        return np.full((len(t), width), np.nan)
+    tt, vv = _finite_rows(times[sel], rows[sel].reshape(int(sel.sum()), width))
     if len(tt) == 0:
-        return np.full((len(t), rows.reshape(len(rows), -1).shape[1]), np.nan)
+        return np.full((len(t), width), np.nan)
     return _interp_rows(t, tt, vv)
 
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import LogReadError, ReplayError
+from groundstation.flightlog.figures import plot_comparison
 from groundstation.flightlog.live import DEFAULT_PORT
 from groundstation.flightlog.plots import plot_flight
 from groundstation.flightlog.reader import FlightLog, channel_rates, check_channel_rates
@@ -38,7 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="print Table I as JSON: {measured: {...}, truth: {...}, log: {...}} "
         "(several logs: an object keyed by path)",
     )
-    parser.add_argument("--plot", metavar="DIR", help="write PNG plots (like the paper's Fig. 4)")
+    parser.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="write figures: every log on the same axes, one colour per controller, as PNG "
+        "and PDF (swing, positions, errors, estimates, tensions, timing, top view; like the "
+        "paper's Figs. 4 and 5), and each log's own PNGs in DIR/<log name>/",
+    )
     parser.add_argument(
         "--rates",
         action="store_true",
@@ -71,6 +78,8 @@ def _describe(result: ReplayResult) -> str:
         f"{s['messages']} messages, {'complete' if result.log.complete else 'INCOMPLETE'}"
     ]
     lines += [f"  note: {n}" for n in result.notes]
+    if result.status is not None:
+        lines += [f"  WARNING: {c}" for c in result.status.caveats]
     lines.append(
         f"  t=0 at the {result.t0_source}; record {(result.t_end_ns - result.t0_ns) * 1e-9:.1f} s;"
         f" targets from {result.target_source}"
@@ -112,10 +121,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"groundstation replay: {exc}", file=sys.stderr)
             status = 2 if isinstance(exc, LogReadError) else 1
     if args.plot and results:
+        out = sys.stderr if args.json else sys.stdout
+        # Every log on the same axes, then each log's own figures in a folder of its own.
+        for path in plot_comparison(results, args.plot):
+            print(f"wrote {path}", file=out)
         for r in results:
-            sub = Path(args.plot) if len(results) == 1 else Path(args.plot) / r.log.path.stem
-            for png in plot_flight(r, sub):
-                print(f"wrote {png}", file=sys.stderr if args.json else sys.stdout)
+            for png in plot_flight(r, Path(args.plot) / r.log.path.stem):
+                print(f"wrote {png}", file=out)
     if args.json:
         if len(args.logs) == 1 and results:
             print(json.dumps(_json_safe(results[0].to_json())))
@@ -129,8 +141,9 @@ def run(args: argparse.Namespace) -> int:
             print(_rates_text(r.log))
         if getattr(args, "rerun", False):
             print(_rerun_text(r.log))
+        tag = f" [{r.status.tag}]" if r.status is not None and r.status.tag else ""
         for src, table in r.tables.items():
-            rows[f"{r.label} ({src})"] = table
+            rows[f"{r.label} ({src}){tag}"] = table
     if rows:
         print()
         print(format_table(rows))
