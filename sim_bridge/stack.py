@@ -483,7 +483,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation sim``."""
-    from groundstation.core.metrics import format_metrics, format_table
     from groundstation.errors import MissionError
     from groundstation.flight.config import FlightConfig, FlightConfigError
     from groundstation.flight.fly_cli import (
@@ -494,6 +493,7 @@ def run(args: argparse.Namespace) -> int:
         result_doc,
         with_realtime,
     )
+    from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
     from groundstation.missions import load_mission
 
     try:
@@ -549,8 +549,8 @@ def run(args: argparse.Namespace) -> int:
                 metrics[f"{r.controller} ({k})"] = m
         if rows:
             kinds = ", ".join(dict.fromkeys(r.reference for r in results))
-            print(f"\nTable I, side by side ({mission.name}, reference {kinds}):")
-            print(format_table(rows))
-            print()
-            print(format_metrics(metrics))
+            print_tables(
+                table_one_table(rows, f"Table I, side by side ({mission.name}, reference {kinds})"),
+                metrics_table(metrics),
+            )
     return 0 if all(r.ok for r in results) else 1

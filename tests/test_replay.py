@@ -236,7 +236,7 @@ def test_truncated_log_replays_and_says_what_was_lost(tmp_path, flight, capsys):
     out = capsys.readouterr().out
     assert "INCOMPLETE" in out and "log truncated after t=" in out
     assert "messages recovered" in out
-    assert "indoor adaptive (measured)" in out
+    assert "Table I (indoor)" in out and "adaptive (measured)" in out
     assert cli_main(["replay", str(cut), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["log"]["complete"] is False
@@ -277,9 +277,12 @@ def test_cli_text_prints_both_sources_and_several_logs(tmp_path, flight, capsys)
     write_synthetic_flight(pid, truth=False, controller="pid")
     assert cli_main(["replay", str(path), str(pid)]) == 0
     out = capsys.readouterr().out
-    for label in ("indoor adaptive (measured)", "indoor adaptive (truth)", "indoor pid (measured)"):
+    # One mission: in the title; the rows name the controllers (fitting 80 columns).
+    assert "Table I (indoor)" in out
+    for label in ("adaptive (measured)", "adaptive (truth)", "pid (measured)"):
         assert label in out
-    assert "indoor pid (truth)" not in out
+    assert "pid (truth)" not in out
+    assert max(len(line) for line in out.splitlines() if not line.startswith("log ")) <= 80
 
 
 def test_cli_errors_for_non_mcap_and_missing_files(tmp_path, capsys):

@@ -265,7 +265,7 @@ def print_result(
     result: FlightResult, *, as_json: bool = False, stream: TextIO | None = None
 ) -> FlightFigures:
     """Print how the flight ended, its Table I and metrics (from the log); returns them."""
-    from groundstation.core.metrics import format_metrics, format_table
+    from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
 
     stream = stream or sys.stdout
     figures = flight_figures(result)
@@ -280,18 +280,17 @@ def print_result(
         file=stream,
     )
     print(f"log: {result.log_path}", file=stream)
+    stale = ", ".join(f"{k} {v}" for k, v in st.stale.items() if v) or "none"
     print(
         f"loop: {st.ticks} ticks, {st.missed_deadlines} missed deadlines, "
-        f"stale {st.stale}, {st.saturations} saturated ticks",
+        f"stale inputs: {stale}, {st.saturations} saturated ticks",
         file=stream,
     )
     if figures.tables:
         rows = {f"{result.controller} ({k})": v for k, v in figures.tables.items()}
-        print(format_table(rows), file=stream)
-        print(
-            format_metrics({f"{result.controller} ({k})": v for k, v in figures.metrics.items()}),
-            file=stream,
-        )
+        metrics = {f"{result.controller} ({k})": v for k, v in figures.metrics.items()}
+        stream.flush()
+        print_tables(table_one_table(rows), metrics_table(metrics), stream=stream)
     return figures
 
 

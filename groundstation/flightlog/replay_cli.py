@@ -23,9 +23,10 @@ from groundstation.flightlog.live import DEFAULT_PORT
 from groundstation.flightlog.plots import plot_flight
 from groundstation.flightlog.reader import FlightLog, channel_rates, check_channel_rates
 from groundstation.flightlog.replay import ReplayResult, flight_tables
+from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
 
 __all__ = ["add_arguments", "run", "main"]
 
@@ -108,8 +109,6 @@ def _rates_text(log: FlightLog) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation replay``: 0, 1 (a log without what Table I needs) or 2 (unreadable)."""
-    from groundstation.core.metrics import format_table
-
     if getattr(args, "foxglove", None) is not None:
         return _serve(args.logs, args.foxglove)
     results: list[ReplayResult] = []
@@ -135,18 +134,26 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps({str(r.log.path): _json_safe(r.to_json()) for r in results}))
         return status
     rows: dict[str, TableOne] = {}
+    metrics: dict[str, FlightMetrics] = {}
+    missions = {r.log.info.get("mission_name", "?") for r in results}
+    # One mission: it goes in the title, the rows name the controllers (they fit 80 columns).
+    title = f"Table I ({next(iter(missions))})" if len(missions) == 1 else "Table I"
     for r in results:
         print(_describe(r))
         if args.rates:
             print(_rates_text(r.log))
         if getattr(args, "rerun", False):
             print(_rerun_text(r.log))
-        tag = f" [{r.status.tag}]" if r.status is not None and r.status.tag else ""
+        tag = f" [{r.status.short}]" if r.status is not None and r.status.short else ""
+        name = r.log.info.get("controller", "?") if len(missions) == 1 else r.label
         for src, table in r.tables.items():
-            rows[f"{r.label} ({src}){tag}"] = table
+            rows[f"{name} ({src}){tag}"] = table
+        for src, m in r.metrics.items():
+            metrics[f"{name} ({src}){tag}"] = m
     if rows:
         print()
-        print(format_table(rows))
+        sys.stdout.flush()
+        print_tables(table_one_table(rows, title), metrics_table(metrics))
     return status
 
 

@@ -75,6 +75,18 @@ class FlightStatus:
             tags.append("PARTIAL WINDOW" if self.window_covered_s else "NO ERROR WINDOW")
         return ", ".join(tags)
 
+    @property
+    def short(self) -> str:
+        """A shorter :attr:`tag` for table rows (``hover, ē none``)."""
+        parts = []
+        if self.outcome != "completed":
+            parts.append(self.outcome)
+        if not self.log_complete:
+            parts.append("truncated")
+        if not self.window_whole:
+            parts.append("ē part" if self.window_covered_s else "ē none")
+        return ", ".join(parts)
+
     def to_json(self) -> dict[str, Any]:
         """For ``--json``."""
         return {
