@@ -286,6 +286,7 @@ class MissionRunner:
                 for v in self._vehicles
                 for t in list(v.messages.last_texts)[-1:]
             ],
+            duration_s=self.mission.duration_s,
         )
 
     # -- wiring -------------------------------------------------------------------------------
