@@ -13,6 +13,8 @@ import argparse
 import importlib
 import sys
 
+from twinlift.cli import polish
+
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("sim_bridge.simulate", "fly a mission offline against the physics world"),
@@ -35,13 +37,13 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     wanted = next((a for a in argv if not a.startswith("-")), None)
     for name, (module_name, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text)
         # Only the chosen subcommand's module is imported.
         if name == wanted:
             module = importlib.import_module(module_name)
             module.add_arguments(p)
             p.set_defaults(_run=module.run)
-    return parser
+    return polish(parser)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,6 +36,7 @@ from onboard.keys import check_key_path, generate_key_file
 from onboard.launch import READY
 from onboard.signing import key_fingerprint
 from onboard.watchdog import Failsafe
+from twinlift.cli import polish
 from twinlift.tables import Table
 
 if TYPE_CHECKING:
@@ -316,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     gen = sub.add_parser("keygen", help="write a new signing key file (mode 0600)")
     gen.add_argument("path", metavar="PATH", type=Path, help="the key file to write")
     gen.add_argument("--force", action="store_true", help="replace an existing file")
-    args = parser.parse_args(argv)
+    args = polish(parser).parse_args(argv)
     try:
         if args.command == "keygen":
             return keygen(args.path, args.force)

@@ -17,6 +17,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from sim_bridge.config import EmulatorConfig
+from twinlift.cli import polish
 from twinlift.errors import TwinLiftError
 
 if TYPE_CHECKING:
@@ -80,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         p = sub.add_parser(name, help=text)
         p.add_argument("mission", help="built-in mission name or TOML path")
-    return parser
+    return polish(parser)
 
 
 def _load(mission_name: str) -> tuple[Mission, EmulatorConfig]:

@@ -26,6 +26,7 @@ from swing_sensor.errors import CalibrationError, ConfigError, NotStillError, Sw
 from swing_sensor.imu import make_decoder
 from swing_sensor.mqtt_address import ENV_PASSWORD
 from swing_sensor.payload import PayloadError
+from twinlift.cli import polish
 
 __all__ = ["main"]
 
@@ -122,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(func=_broker)
-    return parser
+    return polish(parser)
 
 
 def _config(args: argparse.Namespace) -> SensorConfig:

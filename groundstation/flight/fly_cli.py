@@ -43,6 +43,7 @@ __all__ = [
     "print_result",
     "add_realtime_argument",
     "add_foxglove_argument",
+    "announce_waiting",
     "foxglove_server",
     "with_realtime",
     "with_insecure",
@@ -82,11 +83,49 @@ async def fly(
                 installed.append(sig)
             except (NotImplementedError, RuntimeError):
                 pass
+    waiting = asyncio.create_task(announce_waiting(runner))
     try:
         return await runner.run()
     finally:
+        waiting.cancel()
         for sig in installed:
             loop.remove_signal_handler(sig)
+
+
+async def announce_waiting(
+    runner: MissionRunner, stream: TextIO | None = None, prog: str = "groundstation fly"
+) -> None:
+    """Say at once what the flight waits for (both vehicles, the swing sensor's broker), then
+    count down the connect timeout once a second (in place on a terminal; otherwise
+    after a second, then every 5 s) until the links are up and the preflight starts."""
+    stream = stream or sys.stderr
+    links = runner.config.links
+    broker = links.mqtt
+    timeout = links.connect_timeout_s
+    print(
+        f"{prog}: waiting for vehicle 1 at {links.vehicles[0]}, vehicle 2 at "
+        f"{links.vehicles[1]} and the swing sensor's broker at {broker} (up to {timeout:g} s)",
+        file=stream,
+        flush=True,
+    )
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    t0 = loop_time = asyncio.get_running_loop().time()
+    n = 0
+    while runner.state.phase == Phase.IDLE:
+        await asyncio.sleep(1.0)
+        n += 1
+        loop_time = asyncio.get_running_loop().time()
+        left = max(0.0, timeout - (loop_time - t0))
+        if runner.state.phase != Phase.IDLE:
+            break
+        if tty:
+            stream.write(f"\r{prog}: still waiting, {left:3.0f} s left ")
+            stream.flush()
+        elif n == 1 or n % 5 == 0:
+            print(f"{prog}: still waiting, {left:.0f} s left", file=stream, flush=True)
+    if tty:
+        stream.write("\r\x1b[2K")
+    print(f"{prog}: links up after {loop_time - t0:.1f} s", file=stream, flush=True)
 
 
 def add_foxglove_argument(parser: argparse.ArgumentParser) -> None:

@@ -24,6 +24,7 @@ from groundstation.flightlog.plots import plot_flight
 from groundstation.flightlog.reader import FlightLog, channel_rates, check_channel_rates
 from groundstation.flightlog.replay import ReplayResult, flight_tables
 from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
+from twinlift.cli import polish
 
 if TYPE_CHECKING:
     from groundstation.core.metrics import FlightMetrics, TableOne
@@ -211,7 +212,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="groundstation replay", description=__doc__.splitlines()[0]
     )
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run(polish(parser).parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,79 @@
+"""Every command line: --version, help with defaults and without reStructuredText; fly says
+what it waits for at once, then counts down."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from twinlift.cli import plain, version
+
+BIN = Path(sys.executable).parent
+COMMANDS = ["groundstation", "sim-bridge", "swing-sensor", "onboard"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_cli_has_version(command):
+    r = subprocess.run([str(BIN / command), "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == f"{command} {version()}"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["groundstation", "--help"],
+        ["groundstation", "fly", "--help"],
+        ["groundstation", "sim", "--help"],
+        ["groundstation", "replay", "--help"],
+        ["sim-bridge", "--help"],
+        ["swing-sensor", "--help"],
+        ["onboard", "router", "--help"],
+    ],
+)
+def test_help_shows_defaults_and_no_rest(argv):
+    r = subprocess.run([str(BIN / argv[0]), *argv[1:]], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "``" not in r.stdout and ":class:" not in r.stdout and ":func:" not in r.stdout
+    if argv[1:2] in (["fly"], ["sim"]):
+        assert "(default: logs)" in r.stdout  # --log-dir
+        assert "default: adaptive" in r.stdout  # --controller, which has no help text
+        assert "--foxglove [PORT]" in r.stdout
+
+
+def test_plain_removes_rest_markup():
+    assert plain("``groundstation``: see :class:`~groundstation.flight.runner.MissionRunner`") == (
+        "groundstation: see MissionRunner"
+    )
+    assert plain(":func:`fly` and `x`") == "fly and x"
+
+
+def test_fly_says_at_once_what_it_waits_for_then_counts_down():
+    from groundstation.flight.fly_cli import announce_waiting
+    from groundstation.flight.phases import Phase
+    from groundstation.flight.runner import MissionRunner
+    from groundstation.missions import load_mission
+
+    runner = MissionRunner(load_mission("indoor"), "pid", log_dir=None, view=False)
+    out = io.StringIO()
+
+    async def main():
+        task = asyncio.create_task(announce_waiting(runner, out))
+        await asyncio.sleep(0)  # the first line comes before any waiting
+        first = out.getvalue()
+        while "still waiting" not in out.getvalue():
+            await asyncio.sleep(0.05)
+        runner.state.phase = Phase.PREFLIGHT  # links up
+        await asyncio.wait_for(task, 5)
+        return first
+
+    first = asyncio.run(main())
+    assert first.startswith("groundstation fly: waiting for vehicle 1 at udpin://0.0.0.0:14540")
+    assert "vehicle 2 at udpin://0.0.0.0:14541" in first and "broker at mqtt://" in first
+    lines = out.getvalue().splitlines()
+    assert "still waiting, 14 s left" in lines[1]
+    assert lines[-1].startswith("groundstation fly: links up after")
