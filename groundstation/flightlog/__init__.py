@@ -12,6 +12,12 @@ module                         job
 ``reader``                     :func:`read_log`, also of truncated and damaged files
 ``replay``                     Table I of a log; a log re-run through a fresh controller
 ``plots``                      figures of a replayed flight
+``figures``                    several flights on the same axes (paper-style, PNG + PDF)
+``status``                     aborted, cut short, truncated, error window not covered
+``tables``                     Table I and the metrics as rich tables within 80 columns
+``scene``                      Foxglove's well-known messages, derived on the writer's side
+``live``                       the Foxglove WebSocket server: live, or a log served again
+``layout``                     the Foxglove layout shipped in ``docs/foxglove``
 ``replay_cli``                 ``groundstation replay``
 =============================  ==============================================================
 

@@ -19,6 +19,11 @@ may be called from a signal handler. A failing disk does not stop a flight: the
 recorder logs the error once, drops further messages and counts them
 (:attr:`FlightRecorder.dropped`, the one drop counter of a flight's log).
 
+Beside every channel of the catalogue the file holds Foxglove's well-known messages
+(:mod:`groundstation.flightlog.scene`: frame transforms, the 3D scene, poses, the log
+panel's messages), derived from the messages as the writer thread puts them into the
+chunk, never in the caller's thread; a ``live`` tap (a Foxglove server) gets all of them too.
+
 Validation of every message against its schema is off by default (it costs far
 more than the write); turn it on with ``validate=True`` or the environment
 variable ``TWINLIFT_LOG_VALIDATE=1`` (tests and debugging).
