@@ -349,3 +349,54 @@ def test_the_shipped_layout_is_the_generated_one_and_shows_what_the_log_holds():
     assert three_d["config"]["topics"][scene.SCENE_TOPIC]["visible"] is True
     log = next(p for p in panels if p["panelType"] == "Log")
     assert log["config"]["topicToRender"] == scene.LOG_TOPIC
+
+
+def test_without_truth_the_cargo_comes_from_the_model(tmp_path):
+    """A real flight has no truth: the cargo frame, its pose and the cables come from the
+    mission's model, both vehicles' positions and the measured swing angle."""
+    import numpy as np
+
+    from groundstation.core.model import DualLiftModel
+    from groundstation.missions import load_mission
+
+    mission = load_mission("indoor")
+    xi1, xi2 = (np.asarray(mission.start.xi1, float), np.asarray(mission.start.xi2, float))
+    theta = 0.1
+    with FlightRecorder.for_mission(mission, "pid", log_dir=tmp_path) as rec:
+        base = rec.now_ns()
+        path = rec.path
+        for k in range(50):
+            t = base + k * 10_000_000
+            for i, p in enumerate((xi1, xi2), 1):
+                rec.record(
+                    f"/vehicle{i}/telemetry",
+                    t,
+                    {"vehicle": i, "position": p, "velocity": [0, 0, 0]},
+                )
+            rec.record(
+                "/control/input",
+                t,
+                {
+                    "t": 0.0,
+                    "xi1": xi1,
+                    "xi2": xi2,
+                    "v1": [0, 0, 0],
+                    "v2": [0, 0, 0],
+                    "swing_angle": theta,
+                    "swing_rate": 0.0,
+                },
+            )
+    expected = DualLiftModel(mission.system).cargo_position([*xi1, *xi2, theta])
+    tf = message_class("foxglove.FrameTransform", scene.DERIVED[0].schema.data)
+    up = message_class("foxglove.SceneUpdate", scene.DERIVED[1].schema.data)
+    cargo, ids = [], set()
+    with open(path, "rb") as f:
+        for _s, ch, msg in make_reader(f).iter_messages():
+            if ch.topic == scene.TF_TOPIC:
+                m = tf.FromString(msg.data)
+                if m.child_frame_id == "cargo":
+                    cargo.append([m.translation.x, m.translation.y, m.translation.z])
+            elif ch.topic == scene.SCENE_TOPIC:
+                ids |= {e.id for e in up.FromString(msg.data).entities}
+    assert cargo and np.allclose(cargo[-1], expected)
+    assert {"cable1", "cable2", "cargo"} <= ids

@@ -25,6 +25,7 @@ from typing import Any
 import foxglove
 
 from groundstation.flightlog import scene as fscene
+from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import LogReadError
 
 __all__ = ["DEFAULT_PORT", "FoxgloveServer", "LoggedFlight", "load_flight", "serve_log"]
@@ -121,12 +122,13 @@ def load_flight(path: str | Path) -> LoggedFlight:
     LogReadError
         If the file cannot be read as MCAP at all.
     """
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     messages: list[tuple[int, str, bytes]] = []
+    mission_toml: str | None = None
     try:
         with open(path, "rb") as f:
             try:
@@ -135,6 +137,8 @@ def load_flight(path: str | Path) -> LoggedFlight:
                         schemas[record.id] = record
                     elif isinstance(record, Channel):
                         channels[record.id] = record
+                    elif isinstance(record, Metadata) and record.name == logschema.METADATA_NAME:
+                        mission_toml = record.metadata.get("mission_toml")
                     elif isinstance(record, Message) and record.channel_id in channels:
                         topic = channels[record.channel_id].topic
                         messages.append((record.log_time, topic, record.data))
@@ -155,7 +159,9 @@ def load_flight(path: str | Path) -> LoggedFlight:
         for dc in fscene.DERIVED:
             s = dc.schema
             out[dc.topic] = (s.name, s.encoding, bytes(s.data), s.encoding)
-        builder = fscene.SceneBuilder()
+        builder = fscene.SceneBuilder(
+            cargo_estimate=fscene.cargo_estimate_from_mission(mission_toml)
+        )
         extra = [d for t, topic, data in messages for d in builder.feed(topic, t, data)]
         messages = sorted(messages + [(t, topic, data) for topic, t, data in extra])
     return LoggedFlight(out, messages, derived)

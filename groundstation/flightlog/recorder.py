@@ -57,7 +57,7 @@ from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.encoding import encode_message, validate_message
 from groundstation.flightlog.errors import RecorderError, UnknownTopicError
 from groundstation.flightlog.provenance import Provenance
-from groundstation.flightlog.scene import DERIVED, SceneBuilder
+from groundstation.flightlog.scene import DERIVED, SceneBuilder, cargo_estimate_from_mission
 from groundstation.flightlog.schema import ChannelSpec
 from groundstation.flightlog.sink import LiveTap, LogClock
 
@@ -139,7 +139,9 @@ class _ChunkWriter(Protocol):
     def finish(self) -> None: ...
 
 
-def _derived_channels(writer: Writer, live: LiveTap | None) -> tuple[SceneBuilder, dict[str, int]]:
+def _derived_channels(
+    writer: Writer, live: LiveTap | None, mission_toml: str | None
+) -> tuple[SceneBuilder, dict[str, int]]:
     """Register the Foxglove channels (:mod:`~groundstation.flightlog.scene`) with ``writer``."""
     ids: dict[str, int] = {}
     schema_ids: dict[str, int] = {}
@@ -159,7 +161,7 @@ def _derived_channels(writer: Writer, live: LiveTap | None) -> tuple[SceneBuilde
             live.advertise(
                 ch.topic, schema.name, schema.encoding, bytes(schema.data), schema.encoding
             )
-    return SceneBuilder(), ids
+    return SceneBuilder(cargo_estimate=cargo_estimate_from_mission(mission_toml)), ids
 
 
 class _McapFile:
@@ -212,7 +214,7 @@ class _McapFile:
                     logschema.MESSAGE_ENCODING,
                 )
         self.topics = {cid: topic for topic, cid in self.channel_ids.items()}
-        self.scene, self.derived_ids = _derived_channels(writer, live)
+        self.scene, self.derived_ids = _derived_channels(writer, live, metadata.get("mission_toml"))
         self._derived_seq = itertools.count(1)
         self.writer: _ChunkWriter = writer
         self._metadata(metadata)

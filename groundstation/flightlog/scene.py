@@ -9,14 +9,16 @@ topic                   schema                    content
 ``/foxglove/tf``        ``foxglove.FrameTransform``  ``world`` -> ``vehicle1``, ``vehicle2``
                                                   (telemetry: what the ground station sees),
                                                   ``world`` -> ``cargo`` (truth when the
-                                                  emulator sends it); world ENU, bodies FLU
+                                                  emulator sends it, else the mission model's
+                                                  cargo from both positions and the measured
+                                                  θs); world ENU, bodies FLU
 ``/foxglove/scene``     ``foxglove.SceneUpdate``  both quadrotors, their thrust vectors u as
                                                   arrows, both cables coloured by tension
                                                   (green slack .. red at twice the cargo's
                                                   share), the cargo; once a second the target
                                                   formation, the reference flown so far and
                                                   the geofence
-``/foxglove/estimates`` ``foxglove.PosesInFrame`` both vehicles' estimated poses (telemetry)
+``/foxglove/estimates`` ``foxglove.PosesInFrame`` both vehicles' estimated poses, the model's cargo
 ``/foxglove/truth``     ``foxglove.PosesInFrame`` emulator ground truth: both vehicles, cargo
 ``/foxglove/log``       ``foxglove.Log``          mission events: phases, warnings, faults
 ======================  ========================  =============================================
@@ -52,6 +54,8 @@ __all__ = [
     "DerivedChannel",
     "SceneBuilder",
     "Derived",
+    "CargoEstimate",
+    "cargo_estimate_from_mission",
 ]
 
 TF_TOPIC: Final = "/foxglove/tf"
@@ -191,6 +195,33 @@ def _box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[fm.Point3]:
     return pts
 
 
+#: The cargo's position from both vehicles' positions and the swing angle, ``(xi1, xi2, θs)``.
+CargoEstimate = Callable[[Sequence[float]], "tuple[float, float, float] | None"]
+
+
+def cargo_estimate_from_mission(mission_toml: str | None) -> CargoEstimate | None:
+    """The model's cargo position for the mission in a log's metadata (None if it cannot say)."""
+    if not mission_toml:
+        return None
+    from groundstation.core.model import DualLiftModel
+    from groundstation.errors import TwinLiftError
+    from groundstation.missions import load_mission_text
+
+    try:
+        model = DualLiftModel(load_mission_text(mission_toml).system)
+    except (TwinLiftError, ValueError, TypeError, KeyError):
+        return None
+
+    def estimate(q: Sequence[float]) -> tuple[float, float, float] | None:
+        try:
+            p = model.cargo_position(list(q))
+        except (ValueError, ArithmeticError):
+            return None
+        return _vec3([float(v) for v in p])
+
+    return estimate
+
+
 class _Throttle:
     """Whether a message at ``t_ns`` is due, at most ``rate_hz`` per key."""
 
@@ -220,9 +251,17 @@ class SceneBuilder:
     #: Rate of the slow part of the scene (target, reference flown, geofence).
     STATIC_RATE_HZ = 1.0
 
-    def __init__(self, rate_hz: float = 25.0, nominal_tension_n: float | None = None) -> None:
+    def __init__(
+        self,
+        rate_hz: float = 25.0,
+        nominal_tension_n: float | None = None,
+        cargo_estimate: CargoEstimate | None = None,
+    ) -> None:
         self.rate_hz = float(rate_hz)
         self.nominal_tension_n = nominal_tension_n
+        self.cargo_estimate = cargo_estimate
+        self._cargo_est: tuple[float, float, float] | None = None
+        self._truth_seen = False
         self._fast = _Throttle(rate_hz)
         self._slow = _Throttle(self.STATIC_RATE_HZ)
         self._trail = _Throttle(10.0)
@@ -269,6 +308,9 @@ class SceneBuilder:
             (TF_TOPIC, t, self._tf(t, f"vehicle{i + 1}", pos, q)),
         ]
         if i == 1:  # both vehicles once per round: poses and the moving scene
+            if not self._truth_seen and self._cargo_est is not None:
+                self._cargo = self._cargo_est  # no truth (a real flight): the model's cargo
+                out.append((TF_TOPIC, t, self._tf(t, "cargo", self._cargo_est, None)))
             out.append((ESTIMATES_TOPIC, t, self._estimates(t)))
             out.append((SCENE_TOPIC, t, self._moving_scene(t)))
         if self._slow.due("static", t):
@@ -280,6 +322,7 @@ class SceneBuilder:
             return []
         msg = json.loads(data)
         cargo = _vec3(msg.get("cargo_position"))
+        self._truth_seen = self._truth_seen or cargo is not None
         tensions = msg.get("cable_tensions")
         if isinstance(tensions, list) and len(tensions) == 2:
             self._tensions = [
@@ -318,9 +361,18 @@ class SceneBuilder:
         return []
 
     def _input(self, t: int, data: bytes) -> list[Derived]:
-        if not self._trail.due("in", t):
+        fast = self.cargo_estimate is not None and self._fast.due("in", t)
+        trail = self._trail.due("trail", t)
+        if not (fast or trail):
             return []
         msg = json.loads(data)
+        if fast and self.cargo_estimate is not None:
+            xi1, xi2 = _vec3(msg.get("xi1")), _vec3(msg.get("xi2"))
+            theta = msg.get("swing_angle")
+            if xi1 is not None and xi2 is not None and isinstance(theta, int | float):
+                self._cargo_est = self.cargo_estimate((*xi1, *xi2, float(theta)))
+        if not trail:
+            return []
         for i in range(2):
             xd = _vec3(msg.get(f"xi{i + 1}_d"))
             path = self._paths[i]
@@ -382,6 +434,8 @@ class SceneBuilder:
             for i, p in enumerate(self._positions)
             if p is not None
         ]
+        if self._cargo_est is not None:
+            poses.append(_pose(self._cargo_est))
         return fm.PosesInFrame(timestamp=_stamp(t), frame_id=WORLD, poses=poses).encode()
 
     def _moving_scene(self, t: int) -> bytes:
