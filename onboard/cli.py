@@ -67,14 +67,15 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
         "--local",
         metavar="ENDPOINT",
         help="the trusted side: the flight controller (vehicle role) or MAVSDK (ground role); "
-        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT",
+        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (or as URLs: "
+        "udpin://HOST:PORT, serial:///dev/ttyX:BAUD)",
     )
     p.add_argument(
         "--network",
         metavar="ENDPOINT",
         action="append",
         help="the signed WiFi side (repeat for more): the ground station(s), or the vehicle "
-        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT",
+        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT (or udpout://...)",
     )
     p.add_argument(
         "--fc",

@@ -69,7 +69,8 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
     ----------
     text
         ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:HOST:PORT`` or
-        ``serial:DEVICE[:BAUD]``.
+        ``serial:DEVICE[:BAUD]``; or the same as URLs (``udpin://HOST:PORT``,
+        ``serial:///dev/ttyX:BAUD``), as the other commands write addresses.
     side
         ``"fc"`` or ``"gcs"``: decides what ``udp:`` means.
     key
@@ -82,6 +83,10 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
     """
     key = key or f"--{side}"
     scheme, sep, rest = text.partition(":")
+    if sep and rest.startswith("//"):
+        # The URL form the other TwinLift commands (and MAVSDK) use: udpin://HOST:PORT,
+        # udpout://HOST:PORT, udp://HOST:PORT, serial:///dev/ttyX:BAUD; the same endpoint.
+        rest = rest[2:]
     if not sep or not rest:
         raise EndpointError(
             key,

@@ -77,3 +77,18 @@ def test_fly_says_at_once_what_it_waits_for_then_counts_down():
     lines = out.getvalue().splitlines()
     assert "still waiting, 14 s left" in lines[1]
     assert lines[-1].startswith("groundstation fly: links up after")
+
+
+@pytest.mark.parametrize(
+    ("url", "old"),
+    [
+        ("udpin://127.0.0.1:14540", "udpin:127.0.0.1:14540"),
+        ("udpout://10.0.0.2:14550", "udpout:10.0.0.2:14550"),
+        ("udp://0.0.0.0:14555", "udp:0.0.0.0:14555"),
+        ("serial:///dev/ttyTHS1:921600", "serial:/dev/ttyTHS1:921600"),
+    ],
+)
+def test_onboard_takes_the_url_form_of_addresses_and_the_old_one(url, old):
+    from onboard.endpoints import parse_endpoint
+
+    assert parse_endpoint(url, side="fc") == parse_endpoint(old, side="fc")
