@@ -46,6 +46,9 @@ def _port_pair(text: str) -> tuple[int, int]:
 
 
 def _host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT``, or the URL form the other commands use (``udp://HOST:PORT``)."""
+    if text.startswith("udp://"):
+        text = text[len("udp://") :]
     host, sep, port = text.rpartition(":")
     try:
         value = int(port)
@@ -71,7 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bind-ports", type=_port_pair, help="local P1,P2 (default 0,0: any)")
     run.add_argument("--imu-pty", metavar="LINK", help="also symlink the IMU pty at LINK")
     run.add_argument("--no-imu", action="store_true", help="no IMU pseudo-terminal")
-    run.add_argument("--truth", type=_host_port, metavar="HOST:PORT", help="truth channel address")
+    run.add_argument(
+        "--truth",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="truth channel address (also as udp://HOST:PORT)",
+    )
     run.add_argument("--no-truth", action="store_true", help="no truth side channel")
     run.add_argument("--duration", type=float, help="stop after this many sim seconds")
     run.add_argument("--stats-json", metavar="PATH", help="also write the exit counters here")

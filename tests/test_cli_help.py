@@ -92,3 +92,16 @@ def test_onboard_takes_the_url_form_of_addresses_and_the_old_one(url, old):
     from onboard.endpoints import parse_endpoint
 
     assert parse_endpoint(url, side="fc") == parse_endpoint(old, side="fc")
+
+
+def test_sim_bridge_takes_the_truth_address_as_a_url_too():
+    from sim_bridge.cli import _host_port
+
+    assert (
+        _host_port("udp://127.0.0.1:14650")
+        == _host_port("127.0.0.1:14650")
+        == (
+            "127.0.0.1",
+            14650,
+        )
+    )
