@@ -400,3 +400,40 @@ def test_without_truth_the_cargo_comes_from_the_model(tmp_path):
                 ids |= {e.id for e in up.FromString(msg.data).entities}
     assert cargo and np.allclose(cargo[-1], expected)
     assert {"cable1", "cable2", "cargo"} <= ids
+
+
+def test_sim_and_fly_hand_their_flights_to_the_live_server(monkeypatch, capsys):
+    """``--foxglove=0``: one server for the command, set as every runner's live tap."""
+    import sim_bridge.stack as stack
+    from groundstation.cli import main
+    from groundstation.flight import fly_cli
+    from groundstation.flight.phases import Outcome
+    from groundstation.flight.runner import FlightResult
+
+    seen: list = []
+
+    class FakeRunner:
+        def __init__(self, *a, **kw):
+            self.live = None
+
+    async def fake_fly_emulated(mission, controller, *, on_runner=None, **kw):
+        runner = FakeRunner()
+        on_runner(runner, None)
+        seen.append(runner.live)
+        return FlightResult(Outcome.PREFLIGHT_FAILED, "fake", None, controller)
+
+    monkeypatch.setattr(stack, "fly_emulated", fake_fly_emulated)
+    assert main(["sim", "indoor", "--controller", "pid,adaptive", "--foxglove=0", "--json"]) == 1
+    assert len(seen) == 2 and seen[0] is seen[1] and isinstance(seen[0], FoxgloveServer)
+    assert "groundstation sim: Foxglove live at ws://127.0.0.1:" in capsys.readouterr().err
+
+    async def fake_fly(mission, controller, *, live=None, **kw):
+        seen.append(live)
+        return FlightResult(Outcome.PREFLIGHT_FAILED, "fake", None, controller)
+
+    monkeypatch.setattr(fly_cli, "fly", fake_fly)
+    assert main(["fly", "indoor", "--foxglove=0", "--insecure", "--json"]) == 1
+    assert isinstance(seen[-1], FoxgloveServer) and seen[-1] is not seen[0]
+    assert "groundstation fly: Foxglove live at ws://127.0.0.1:" in capsys.readouterr().err
+    assert main(["fly", "indoor", "--insecure", "--json"]) == 1
+    assert seen[-1] is None  # no --foxglove: no server
