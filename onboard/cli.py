@@ -36,6 +36,7 @@ from onboard.keys import check_key_path, generate_key_file
 from onboard.launch import READY
 from onboard.signing import key_fingerprint
 from onboard.watchdog import Failsafe
+from twinlift.cli import polish
 from twinlift.tables import Table
 
 if TYPE_CHECKING:
@@ -66,14 +67,15 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
         "--local",
         metavar="ENDPOINT",
         help="the trusted side: the flight controller (vehicle role) or MAVSDK (ground role); "
-        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT",
+        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (or as URLs: "
+        "udpin://HOST:PORT, serial:///dev/ttyX:BAUD)",
     )
     p.add_argument(
         "--network",
         metavar="ENDPOINT",
         action="append",
         help="the signed WiFi side (repeat for more): the ground station(s), or the vehicle "
-        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT",
+        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT (or udpout://...)",
     )
     p.add_argument(
         "--fc",
@@ -316,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     gen = sub.add_parser("keygen", help="write a new signing key file (mode 0600)")
     gen.add_argument("path", metavar="PATH", type=Path, help="the key file to write")
     gen.add_argument("--force", action="store_true", help="replace an existing file")
-    args = parser.parse_args(argv)
+    args = polish(parser).parse_args(argv)
     try:
         if args.command == "keygen":
             return keygen(args.path, args.force)

@@ -17,6 +17,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from sim_bridge.config import EmulatorConfig
+from twinlift.cli import polish
 from twinlift.errors import TwinLiftError
 
 if TYPE_CHECKING:
@@ -45,6 +46,9 @@ def _port_pair(text: str) -> tuple[int, int]:
 
 
 def _host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT``, or the URL form the other commands use (``udp://HOST:PORT``)."""
+    if text.startswith("udp://"):
+        text = text[len("udp://") :]
     host, sep, port = text.rpartition(":")
     try:
         value = int(port)
@@ -70,7 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bind-ports", type=_port_pair, help="local P1,P2 (default 0,0: any)")
     run.add_argument("--imu-pty", metavar="LINK", help="also symlink the IMU pty at LINK")
     run.add_argument("--no-imu", action="store_true", help="no IMU pseudo-terminal")
-    run.add_argument("--truth", type=_host_port, metavar="HOST:PORT", help="truth channel address")
+    run.add_argument(
+        "--truth",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="truth channel address (also as udp://HOST:PORT)",
+    )
     run.add_argument("--no-truth", action="store_true", help="no truth side channel")
     run.add_argument("--duration", type=float, help="stop after this many sim seconds")
     run.add_argument("--stats-json", metavar="PATH", help="also write the exit counters here")
@@ -80,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         p = sub.add_parser(name, help=text)
         p.add_argument("mission", help="built-in mission name or TOML path")
-    return parser
+    return polish(parser)
 
 
 def _load(mission_name: str) -> tuple[Mission, EmulatorConfig]:

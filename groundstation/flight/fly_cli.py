@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
 import json
 import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -22,6 +24,8 @@ from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, FlightConfigError
 from groundstation.flight.phases import Phase
 from groundstation.flight.runner import FlightResult, MissionRunner
+from groundstation.flightlog.live import DEFAULT_PORT, FoxgloveServer
+from groundstation.flightlog.sink import LiveTap
 from groundstation.missions import Mission
 
 if TYPE_CHECKING:
@@ -38,6 +42,9 @@ __all__ = [
     "result_doc",
     "print_result",
     "add_realtime_argument",
+    "add_foxglove_argument",
+    "announce_waiting",
+    "foxglove_server",
     "with_realtime",
     "with_insecure",
     "add_arguments",
@@ -59,12 +66,14 @@ async def fly(
     view: bool = True,
     config: FlightConfig | None = None,
     install_signals: bool = True,
+    live: LiveTap | None = None,
 ) -> FlightResult:
     """Fly ``mission`` with ``controller`` (``reference``: the transport's kind, else the
-    mission's); Ctrl-C and SIGTERM end the flight safely."""
+    mission's); Ctrl-C and SIGTERM end the flight safely; ``live``: also stream it there."""
     runner = MissionRunner(
         mission, controller, reference=reference, config=config, log_dir=log_dir, view=view
     )
+    runner.live = live
     loop = asyncio.get_running_loop()
     installed = []
     if install_signals:
@@ -74,11 +83,77 @@ async def fly(
                 installed.append(sig)
             except (NotImplementedError, RuntimeError):
                 pass
+    waiting = asyncio.create_task(announce_waiting(runner))
     try:
         return await runner.run()
     finally:
+        waiting.cancel()
         for sig in installed:
             loop.remove_signal_handler(sig)
+
+
+async def announce_waiting(
+    runner: MissionRunner, stream: TextIO | None = None, prog: str = "groundstation fly"
+) -> None:
+    """Say at once what the flight waits for (both vehicles, the swing sensor's broker), then
+    count down the connect timeout once a second (in place on a terminal; otherwise
+    after a second, then every 5 s) until the links are up and the preflight starts."""
+    stream = stream or sys.stderr
+    links = runner.config.links
+    broker = links.mqtt
+    timeout = links.connect_timeout_s
+    print(
+        f"{prog}: waiting for vehicle 1 at {links.vehicles[0]}, vehicle 2 at "
+        f"{links.vehicles[1]} and the swing sensor's broker at {broker} (up to {timeout:g} s)",
+        file=stream,
+        flush=True,
+    )
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    t0 = loop_time = asyncio.get_running_loop().time()
+    n = 0
+    while runner.state.phase == Phase.IDLE:
+        await asyncio.sleep(1.0)
+        n += 1
+        loop_time = asyncio.get_running_loop().time()
+        left = max(0.0, timeout - (loop_time - t0))
+        if runner.state.phase != Phase.IDLE:
+            break
+        if tty:
+            stream.write(f"\r{prog}: still waiting, {left:3.0f} s left ")
+            stream.flush()
+        elif n == 1 or n % 5 == 0:
+            print(f"{prog}: still waiting, {left:.0f} s left", file=stream, flush=True)
+    if tty:
+        stream.write("\r\x1b[2K")
+    print(f"{prog}: links up after {loop_time - t0:.1f} s", file=stream, flush=True)
+
+
+def add_foxglove_argument(parser: argparse.ArgumentParser) -> None:
+    """``--foxglove[=PORT]``: stream the flight live to Foxglove."""
+    parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"stream the flight live over Foxglove's WebSocket protocol on 127.0.0.1:PORT "
+        f"(PORT defaults to {DEFAULT_PORT}); open ws://127.0.0.1:PORT in Foxglove",
+    )
+
+
+@contextlib.contextmanager
+def foxglove_server(port: int | None, prog: str) -> Iterator[FoxgloveServer | None]:
+    """The live Foxglove server of ``--foxglove`` (None without it); says where it listens."""
+    if port is None:
+        yield None
+        return
+    server = FoxgloveServer(port)
+    print(f"{prog}: Foxglove live at {server.url}", file=sys.stderr, flush=True)
+    try:
+        yield server
+    finally:
+        server.close()
 
 
 def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
@@ -170,6 +245,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the vehicles' routers must run --insecure too)",
     )
     add_realtime_argument(parser)
+    add_foxglove_argument(parser)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,7 +304,7 @@ def print_result(
     result: FlightResult, *, as_json: bool = False, stream: TextIO | None = None
 ) -> FlightFigures:
     """Print how the flight ended, its Table I and metrics (from the log); returns them."""
-    from groundstation.core.metrics import format_metrics, format_table
+    from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
 
     stream = stream or sys.stdout
     figures = flight_figures(result)
@@ -243,18 +319,17 @@ def print_result(
         file=stream,
     )
     print(f"log: {result.log_path}", file=stream)
+    stale = ", ".join(f"{k} {v}" for k, v in st.stale.items() if v) or "none"
     print(
         f"loop: {st.ticks} ticks, {st.missed_deadlines} missed deadlines, "
-        f"stale {st.stale}, {st.saturations} saturated ticks",
+        f"stale inputs: {stale}, {st.saturations} saturated ticks",
         file=stream,
     )
     if figures.tables:
         rows = {f"{result.controller} ({k})": v for k, v in figures.tables.items()}
-        print(format_table(rows), file=stream)
-        print(
-            format_metrics({f"{result.controller} ({k})": v for k, v in figures.metrics.items()}),
-            file=stream,
-        )
+        metrics = {f"{result.controller} ({k})": v for k, v in figures.metrics.items()}
+        stream.flush()
+        print_tables(table_one_table(rows), metrics_table(metrics), stream=stream)
     return figures
 
 
@@ -275,15 +350,17 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2
-    result = asyncio.run(
-        fly(
-            mission,
-            args.controller,
-            reference=args.reference,
-            log_dir=args.log_dir,
-            view=not args.no_view,
-            config=config,
+    with foxglove_server(args.foxglove, "groundstation fly") as live:
+        result = asyncio.run(
+            fly(
+                mission,
+                args.controller,
+                reference=args.reference,
+                log_dir=args.log_dir,
+                view=not args.no_view,
+                config=config,
+                live=live,
+            )
         )
-    )
     print_result(result, as_json=args.json)
     return 0 if result.ok else 1

@@ -8,6 +8,7 @@ The data comes from :mod:`groundstation.flightlog.replay` (Table I of a log),
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -17,12 +18,16 @@ from typing import TYPE_CHECKING, Any
 
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.errors import LogReadError, ReplayError
+from groundstation.flightlog.figures import plot_comparison
+from groundstation.flightlog.live import DEFAULT_PORT
 from groundstation.flightlog.plots import plot_flight
 from groundstation.flightlog.reader import FlightLog, channel_rates, check_channel_rates
 from groundstation.flightlog.replay import ReplayResult, flight_tables
+from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
+from twinlift.cli import polish
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import TableOne
+    from groundstation.core.metrics import FlightMetrics, TableOne
 
 __all__ = ["add_arguments", "run", "main"]
 
@@ -36,11 +41,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="print Table I as JSON: {measured: {...}, truth: {...}, log: {...}} "
         "(several logs: an object keyed by path)",
     )
-    parser.add_argument("--plot", metavar="DIR", help="write PNG plots (like the paper's Fig. 4)")
+    parser.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="write figures: every log on the same axes, one colour per controller, as PNG "
+        "and PDF (swing, positions, errors, estimates, tensions, timing, top view; like the "
+        "paper's Figs. 4 and 5), and each log's own PNGs in DIR/<log name>/",
+    )
     parser.add_argument(
         "--rates",
         action="store_true",
         help="also list every channel's messages and rate against its expected rate",
+    )
+    parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"serve the (first) log over Foxglove's WebSocket protocol on 127.0.0.1:PORT "
+        f"(PORT defaults to {DEFAULT_PORT}) at its recorded pace, over and over, until Ctrl-C",
     )
     parser.add_argument(
         "--rerun",
@@ -59,6 +80,8 @@ def _describe(result: ReplayResult) -> str:
         f"{s['messages']} messages, {'complete' if result.log.complete else 'INCOMPLETE'}"
     ]
     lines += [f"  note: {n}" for n in result.notes]
+    if result.status is not None:
+        lines += [f"  WARNING: {c}" for c in result.status.caveats]
     lines.append(
         f"  t=0 at the {result.t0_source}; record {(result.t_end_ns - result.t0_ns) * 1e-9:.1f} s;"
         f" targets from {result.target_source}"
@@ -87,8 +110,8 @@ def _rates_text(log: FlightLog) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """``groundstation replay``: 0, 1 (a log without what Table I needs) or 2 (unreadable)."""
-    from groundstation.core.metrics import format_table
-
+    if getattr(args, "foxglove", None) is not None:
+        return _serve(args.logs, args.foxglove)
     results: list[ReplayResult] = []
     status = 0
     for path in args.logs:
@@ -98,10 +121,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"groundstation replay: {exc}", file=sys.stderr)
             status = 2 if isinstance(exc, LogReadError) else 1
     if args.plot and results:
+        out = sys.stderr if args.json else sys.stdout
+        # Every log on the same axes, then each log's own figures in a folder of its own.
+        for path in plot_comparison(results, args.plot):
+            print(f"wrote {path}", file=out)
         for r in results:
-            sub = Path(args.plot) if len(results) == 1 else Path(args.plot) / r.log.path.stem
-            for png in plot_flight(r, sub):
-                print(f"wrote {png}", file=sys.stderr if args.json else sys.stdout)
+            for png in plot_flight(r, Path(args.plot) / r.log.path.stem):
+                print(f"wrote {png}", file=out)
     if args.json:
         if len(args.logs) == 1 and results:
             print(json.dumps(_json_safe(results[0].to_json())))
@@ -109,18 +135,50 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps({str(r.log.path): _json_safe(r.to_json()) for r in results}))
         return status
     rows: dict[str, TableOne] = {}
+    metrics: dict[str, FlightMetrics] = {}
+    missions = {r.log.info.get("mission_name", "?") for r in results}
+    # One mission: it goes in the title, the rows name the controllers (they fit 80 columns).
+    title = f"Table I ({next(iter(missions))})" if len(missions) == 1 else "Table I"
     for r in results:
         print(_describe(r))
         if args.rates:
             print(_rates_text(r.log))
         if getattr(args, "rerun", False):
             print(_rerun_text(r.log))
+        tag = f" [{r.status.short}]" if r.status is not None and r.status.short else ""
+        name = r.log.info.get("controller", "?") if len(missions) == 1 else r.label
         for src, table in r.tables.items():
-            rows[f"{r.label} ({src})"] = table
+            rows[f"{name} ({src}){tag}"] = table
+        for src, m in r.metrics.items():
+            metrics[f"{name} ({src}){tag}"] = m
     if rows:
         print()
-        print(format_table(rows))
+        sys.stdout.flush()
+        print_tables(table_one_table(rows, title), metrics_table(metrics))
     return status
+
+
+def _serve(logs: Sequence[str], port: int) -> int:
+    """``replay LOG --foxglove``: serve the log until stopped (Ctrl-C: 0; unreadable: 2)."""
+    from groundstation.flightlog.live import FoxgloveServer, load_flight, serve_log
+
+    try:
+        flight = load_flight(logs[0])
+    except LogReadError as exc:
+        print(f"groundstation replay: {exc}", file=sys.stderr)
+        return 2
+    if len(logs) > 1:
+        print(f"groundstation replay: serving {logs[0]} only", file=sys.stderr)
+    with FoxgloveServer(port) as server:
+        derived = " (Foxglove channels derived: an older log)" if flight.derived else ""
+        print(
+            f"groundstation replay: serving {logs[0]}{derived} at {server.url}; Ctrl-C stops",
+            file=sys.stderr,
+            flush=True,
+        )
+        with contextlib.suppress(KeyboardInterrupt):
+            serve_log(flight, server)
+    return 0
 
 
 def _rerun_text(log: FlightLog) -> str:
@@ -161,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="groundstation replay", description=__doc__.splitlines()[0]
     )
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run(polish(parser).parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover
