@@ -179,6 +179,11 @@ class Bridge:
         self._woke_ns = 0
         self._truth_period = 0.01
         self._pending_latency: list[int] = []
+        #: (vehicle index, state time s) of setpoints flown since the last step, stamped by the
+        #: ground station with the time of the state they were computed from (time_boot_ms).
+        self._pending_stamps: list[tuple[int, float]] = []
+        #: (vehicle index, loop delay s) since the last truth record (see ``_step``).
+        self._loop_delays: list[tuple[int, float]] = []
         self._woken = False
         self.handler_errors = 0
         self._warn: Callable[[str], None] | None = None
@@ -261,6 +266,9 @@ class Bridge:
                     try:
                         if ap.handle(msg, t):
                             self._pending_latency.append(datagram.arrival_ns)
+                            stamp = getattr(msg, "time_boot_ms", 0)
+                            if stamp:
+                                self._pending_stamps.append((self.links.index(link), stamp * 1e-3))
                             wake = self.stats.setpoint_wake_ns
                             if len(wake) < _LATENCY_SAMPLES:
                                 wake.append(self._woke_ns - datagram.arrival_ns)
@@ -413,6 +421,12 @@ class Bridge:
             if len(latencies) < _LATENCY_SAMPLES:
                 latencies.extend(now_ns - a for a in self._pending_latency)
             self._pending_latency.clear()
+        if self._pending_stamps:
+            # End-to-end loop delay: from the physics time of the state a setpoint was
+            # computed from to this step, the first that flies it (sent on the truth channel).
+            if len(self._loop_delays) < 1000:
+                self._loop_delays.extend((i, t - ts) for i, ts in self._pending_stamps)
+            self._pending_stamps.clear()
         world.step()
         self._k += 1
         stats.steps += 1
@@ -430,7 +444,14 @@ class Bridge:
                 self._send_imu(t, states, cargo, swing)
             if truth_due and self.truth is not None:
                 self._next_truth = max(self._next_truth + self._truth_period, t)
-                self.truth.publish(world, vehicles=states, cargo=cargo, swing=swing)
+                self.truth.publish(
+                    world,
+                    vehicles=states,
+                    cargo=cargo,
+                    swing=swing,
+                    loop_delays=self._loop_delays,
+                )
+                self._loop_delays = []
         # Our own work per step (not the wait): tells slow code from a busy machine.
         work = stats.work_histogram
         work[min(int((time.monotonic() - started) * _WORK_BINS_PER_S), len(work) - 1)] += 1

@@ -78,6 +78,11 @@ TRUTH_SCHEMA: dict[str, Any] = {
         "swing_angle": {"type": "number", "description": "theta_s, rad"},
         "swing_rate": {"type": "number", "description": "d theta_s / dt, rad/s"},
         "cable_tensions": {"type": "array", "items": {"type": "number"}, "minItems": 2},
+        "loop_delays": {
+            "type": "array",
+            "description": "[vehicle index, s]: state time of a setpoint to the step flying it",
+            "items": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+        },
     },
 }
 
@@ -97,11 +102,15 @@ def truth_record(
     vehicles: Sequence[VehicleState] | None = None,
     cargo: CargoState | None = None,
     swing: tuple[float, float] | None = None,
+    loop_delays: Sequence[tuple[int, float]] = (),
 ) -> dict[str, Any]:
     """The truth record of ``world`` now (see the physics contract).
 
     ``vehicles``, ``cargo`` and ``swing`` may pass snapshots of ``world.vehicles``,
     ``world.cargo`` and ``world.swing_angle()`` taken now (read once for several users).
+    ``loop_delays``: ``(vehicle index, s)`` of the setpoints first flown since the previous
+    record, from the physics time of the state each was computed from (its
+    ``time_boot_ms``) to the step that flew it; the key is left out when there are none.
     """
     theta, theta_rate = world.swing_angle() if swing is None else swing
     cargo = world.cargo if cargo is None else cargo
@@ -128,6 +137,7 @@ def truth_record(
         "swing_angle": float(theta),
         "swing_rate": float(theta_rate),
         "cable_tensions": _v(world.cable_tensions),
+        **({"loop_delays": [[int(i), float(d)] for i, d in loop_delays]} if loop_delays else {}),
     }
 
 
@@ -181,9 +191,12 @@ class TruthPublisher:
         vehicles: Sequence[VehicleState] | None = None,
         cargo: CargoState | None = None,
         swing: tuple[float, float] | None = None,
+        loop_delays: Sequence[tuple[int, float]] = (),
     ) -> None:
         """Send the current truth of ``world`` (the snapshots: see :func:`truth_record`)."""
-        record = truth_record(world, self._seq, vehicles=vehicles, cargo=cargo, swing=swing)
+        record = truth_record(
+            world, self._seq, vehicles=vehicles, cargo=cargo, swing=swing, loop_delays=loop_delays
+        )
         self._seq += 1
         if not all(math.isfinite(x) for x in (record["t"], record["swing_angle"])):
             self.dropped += 1

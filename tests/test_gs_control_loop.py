@@ -175,7 +175,7 @@ class FakeVehicle:
     def __post_init__(self):
         self.sent: list[tuple[np.ndarray, float]] = []
 
-    def send_attitude_target(self, q, thrust):
+    def send_attitude_target(self, q, thrust, stamp_s=0.0):
         self.sent.append((np.asarray(q), thrust))
         return time.monotonic()
 

@@ -95,7 +95,7 @@ class FakeVehicle:
     def attitude(self) -> AttitudeSample:
         return AttitudeSample(LEVEL, time.monotonic())
 
-    def send_attitude_target(self, q, thrust) -> float:
+    def send_attitude_target(self, q, thrust, stamp_s=0.0) -> float:
         self.sent.append((np.asarray(q), thrust))
         return time.monotonic()
 

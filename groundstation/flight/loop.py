@@ -96,8 +96,10 @@ class VehicleLike(Protocol):
         """Receive times of the latest position samples (the loop aligns its ticks to them)."""
         ...
 
-    def send_attitude_target(self, q_enu_flu: Sequence[float] | Vec, thrust: float) -> float:
-        """Send one setpoint now; the monotonic time it left."""
+    def send_attitude_target(
+        self, q_enu_flu: Sequence[float] | Vec, thrust: float, stamp_s: float = 0.0
+    ) -> float:
+        """Send one setpoint now (``stamp_s``: source time of its state); when it left."""
         ...
 
 
@@ -387,8 +389,8 @@ class ControlLoop:
         latency = math.nan
         if decision.action is PolicyAction.CONTINUE:
             # Sent back to back: the two vehicles see the same tick.
-            t1 = v1.send_attitude_target(sp1.q_enu_flu, sp1.thrust)
-            t2 = v2.send_attitude_target(sp2.q_enu_flu, sp2.thrust)
+            t1 = v1.send_attitude_target(sp1.q_enu_flu, sp1.thrust, a1.t_source_s)
+            t2 = v2.send_attitude_target(sp2.q_enu_flu, sp2.thrust, a2.t_source_s)
             sent_at = (t1, t2)
             newest = max(s1.t_mono, s2.t_mono, a1.t_mono, a2.t_mono, sw.t_mono if sw else -math.inf)
             latency = t2 - newest

@@ -45,6 +45,7 @@ def truth_message(record: dict[str, Any]) -> dict[str, Any]:
         "swing_angle": record.get("swing_angle"),
         "swing_rate": record.get("swing_rate"),
         "cable_tensions": record.get("cable_tensions"),
+        **({"loop_delays": record["loop_delays"]} if record.get("loop_delays") else {}),
     }
 
 

@@ -90,10 +90,15 @@ class StateSample:
 
 @dataclass(frozen=True)
 class AttitudeSample:
-    """Attitude (FLU body -> ENU, ``(w, x, y, z)``) with its receive time."""
+    """Attitude (FLU body -> ENU, ``(w, x, y, z)``) with its receive time.
+
+    ``t_source_s``: the autopilot's own time of the sample (ATTITUDE_QUATERNION
+    ``time_boot_ms``, s; 0 when unknown).
+    """
 
     q_enu_flu: Vec
     t_mono: float
+    t_source_s: float = 0.0
 
 
 class LandedState(StrEnum):
@@ -154,10 +159,12 @@ def wire_attitude(q_enu_flu: ArrayLike) -> Vec:
     return q_enu_flu_to_ned_frd(q_enu_flu)
 
 
-def _setpoint_json(target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float) -> str:
+def _setpoint_json(
+    target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float, stamp_ms: int = 0
+) -> str:
     return json.dumps(
         {
-            "time_boot_ms": 0,
+            "time_boot_ms": stamp_ms,
             "target_system": target_system,
             "target_component": 1,
             "type_mask": _TYPE_MASK_ATTITUDE_THRUST,
@@ -264,7 +271,11 @@ class VehicleLink:
     def _on_att(self, q: Any, _ud: Any = None) -> None:
         if not all(math.isfinite(c) for c in (q.w, q.x, q.y, q.z)):
             return  # MAVSDK's "not yet received" quaternion is all NaN
-        sample = AttitudeSample(q_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)), time.monotonic())
+        sample = AttitudeSample(
+            q_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)),
+            time.monotonic(),
+            getattr(q, "timestamp_us", 0) * 1e-6,
+        )
         self._attitude = sample
         self.attitude_history.append(sample)
 
@@ -333,7 +344,9 @@ class VehicleLink:
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def send_attitude_target(self, q_enu_flu: Sequence[float] | Vec, thrust: float) -> float:
+    def send_attitude_target(
+        self, q_enu_flu: Sequence[float] | Vec, thrust: float, stamp_s: float = 0.0
+    ) -> float:
         """Send one SET_ATTITUDE_TARGET now; return the monotonic time it left.
 
         Parameters
@@ -342,6 +355,10 @@ class VehicleLink:
             Attitude setpoint, FLU body -> ENU, ``(w, x, y, z)``; sent in NED/FRD.
         thrust
             Normalised collective thrust, 0..1.
+        stamp_s
+            The autopilot's time of the state the setpoint was computed from
+            (:attr:`AttitudeSample.t_source_s`), sent as ``time_boot_ms`` (PX4 ignores it;
+            the emulator measures the end-to-end loop delay by it).
 
         Raises
         ------
@@ -361,7 +378,9 @@ class VehicleLink:
             0,
             self.system_id,
             1,
-            _setpoint_json(self.system_id, q_ned_frd, thrust),
+            _setpoint_json(
+                self.system_id, q_ned_frd, thrust, int(round(stamp_s * 1e3)) & 0xFFFFFFFF
+            ),
         )
         try:
             self._direct.send_message(msg)

@@ -328,6 +328,11 @@ TRUTH_SCHEMA: Final = _schema(
         "swing_angle": _num("true theta_s, rad"),
         "swing_rate": _num("true d theta_s / dt, rad/s"),
         "cable_tensions": _vec(2, "cable tensions T1, T2, N"),
+        "loop_delays": {
+            "type": "array",
+            "description": "[vehicle index, s]: physics time of the state a setpoint was "
+            "computed from to the physics step that first flew it",
+        },
     },
     ["xi1", "xi2", "swing_angle"],
 )
