@@ -472,6 +472,7 @@ def test_log_pump_survives_a_bad_message_and_stamps_receive_times():
         "log_errors": {"/b": 1},
         "log_last_error": pump.last_error,
         "log_dropped": 0,
+        "log_writer_error": None,
     }
 
 

@@ -18,7 +18,7 @@ module              job
 ``sequencer``       the phases from ``arm`` to ``disarm``, and ending a flight safely
 ``runner``          one flight wired together: log, truth, links, parts
 ``view``            the live terminal view
-``realtime``        SCHED_FIFO and the thread switch interval for a flight
+``realtime``        SCHED_FIFO for a flight
 ``fly_cli``         ``groundstation fly``
 ==================  ==========================================================================
 """

@@ -45,6 +45,7 @@ Example (all defaults spelled out)::
     limit = "abort"
     vehicle_fault = "abort"              # uncommanded disarm / landing, implausible telemetry
     link_degraded = "continue"           # a hop beyond limits.max_link_loss / max_link_rtt_ms
+    log_lost = "continue"                # the flight log's writer died (disk, crash)
     abort_action = "land"                # land | hold
     stale_grace_s = 0.2
     resume_after_s = 1.0                 # resume: both links fresh this long
@@ -131,6 +132,7 @@ _POLICY_KEYS = (
     "limit",
     "vehicle_fault",
     "link_degraded",
+    "log_lost",
 )
 #: ``limits.max_tilt_deg`` must exceed the setpoint clamp by at least this much.
 TILT_MARGIN_DEG = 5.0
@@ -427,6 +429,8 @@ class PolicyConfig:
     vehicle_fault: PolicyAction = PolicyAction.ABORT
     #: A WiFi hop beyond ``limits.max_link_loss`` / ``limits.max_link_rtt_ms``.
     link_degraded: PolicyAction = PolicyAction.CONTINUE
+    #: The flight log's writer stopped (its process died, the disk failed).
+    log_lost: PolicyAction = PolicyAction.CONTINUE
     abort_action: AbortAction = AbortAction.LAND
     stale_grace_s: float = 0.2
     #: ``resume``: how long both links must be fresh before offboard is taken again.
@@ -461,6 +465,7 @@ class PolicyConfig:
             limit=action("limit"),
             vehicle_fault=action("vehicle_fault"),
             link_degraded=action("link_degraded"),
+            log_lost=action("log_lost"),
             abort_action=AbortAction(
                 t.choice("abort_action", cls.abort_action.value, [a.value for a in AbortAction])
             ),

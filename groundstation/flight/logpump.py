@@ -126,10 +126,12 @@ class LogPump:
 
     def health(self) -> dict[str, Any]:
         """The log's health for the flight's end event."""
+        error = self.sink.error
         return {
             "log_errors": dict(self.errors),
             "log_last_error": self.last_error,
             "log_dropped": self.dropped,
+            "log_writer_error": None if error is None else str(error),
         }
 
     # -- the links' histories ----------------------------------------------------------------
@@ -231,9 +233,12 @@ class LogPump:
 
     async def run(self) -> None:
         """Drain every ``period_s``, forever; a failing drain is counted and retried."""
+        pump = getattr(self.sink, "pump", None)  # a writer in another process: send the batch
         while True:
             try:
                 self.drain()
+                if pump is not None:
+                    pump()
             except Exception as e:  # noqa: BLE001 - keep logging whatever else arrives
                 self._count("drain", e)
             await asyncio.sleep(self.period_s)

@@ -1,6 +1,9 @@
-"""The ground station's process for the length of a flight: scheduling and thread switching.
+"""The ground station's process for the length of a flight: its scheduling.
 
-Both are context managers that restore what they changed.
+A context manager that restores what it changed. (The thread switch interval is
+left at Python's default: the flight log's writer runs in a process of its own,
+:mod:`groundstation.flightlog.recorder_process`, so no writer thread holds the
+interpreter lock when a tick wakes.)
 """
 
 from __future__ import annotations
@@ -8,30 +11,9 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
-import sys
 from collections.abc import Iterator
 
-__all__ = ["GIL_SWITCH_INTERVAL_S", "realtime_priority", "short_gil_switch"]
-
-#: Thread switch interval during a flight (Python's default is 5 ms).
-GIL_SWITCH_INTERVAL_S = 0.0005
-
-
-@contextlib.contextmanager
-def short_gil_switch(interval_s: float = GIL_SWITCH_INTERVAL_S) -> Iterator[None]:
-    """Shorten the interpreter's thread switch interval for the flight (restored after).
-
-    A control tick that wakes while another Python thread (the recorder's writer,
-    MAVSDK's callbacks) holds the GIL waits up to the switch interval for it: 5 ms
-    by default, half a 100 Hz period. A workaround until the recorder runs in a
-    process of its own.
-    """
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(interval_s)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(old)
+__all__ = ["realtime_priority"]
 
 
 @contextlib.contextmanager

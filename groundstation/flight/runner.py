@@ -1,8 +1,10 @@
 """The mission runner: one flight, wired together from its parts.
 
 :class:`MissionRunner` opens the flight log (a
-:class:`~groundstation.flightlog.recorder.FlightRecorder` behind the
-:class:`~groundstation.flightlog.sink.LogSink` seam), the truth
+:class:`~groundstation.flightlog.recorder.FlightRecorder` in a process of its own,
+:class:`~groundstation.flightlog.recorder_process.RecorderProcess`, behind the
+:class:`~groundstation.flightlog.sink.LogSink` seam; a dead writer is ``policy.log_lost``),
+the truth
 channel (:mod:`~groundstation.flight.truth`) and the links to both vehicles and
 the swing sensor, then hands them to the parts that fly:
 
@@ -52,14 +54,14 @@ from groundstation.flight.preflight import (
     PreflightSwing,
     PreflightVehicle,
 )
-from groundstation.flight.realtime import realtime_priority, short_gil_switch
+from groundstation.flight.realtime import realtime_priority
 from groundstation.flight.sequencer import FlightVehicle, PhaseSequencer, StopFlight
 from groundstation.flight.transport import TransportPlan
 from groundstation.flight.truth import listen_for_truth, truth_message
 from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
 from groundstation.flightlog import schema as logschema
-from groundstation.flightlog.recorder import FlightRecorder
+from groundstation.flightlog.recorder_process import RecorderProcess
 from groundstation.flightlog.sink import LogSink, NullSink
 from groundstation.missions import Mission
 
@@ -294,7 +296,7 @@ class MissionRunner:
             yield NullSink()
             return
         links = dataclasses.asdict(self.config.links)
-        with FlightRecorder.for_mission(
+        with RecorderProcess.for_mission(
             self.mission,
             self.controller_name,
             log_dir=self.log_dir,
@@ -333,9 +335,8 @@ class MissionRunner:
         with (
             self._flight_log() as sink,
             realtime_priority(self.config.flight.realtime_priority) as rt_note,
-            short_gil_switch(),
         ):
-            log_path = sink.path if isinstance(sink, FlightRecorder) else None
+            log_path: Path | None = getattr(sink, "path", None)
             self.log = log = LogPump(sink, phase=lambda: self.state.phase)
             if rt_note:
                 kind = EventKind.INFO if "SCHED_FIFO" in rt_note else EventKind.WARNING
@@ -386,7 +387,9 @@ class MissionRunner:
             self.state,
             self._make_loop(vehicles, swing, log),
             transport=self.transport,
-            watch=VehicleWatch(config.policy, tripped=monitor.tripped, link=monitor.decision),
+            watch=VehicleWatch(
+                config.policy, tripped=monitor.tripped, link=self._link_or_log(monitor, log)
+            ),
         )
         pre = self.preflight = Preflight(
             m,
@@ -457,6 +460,23 @@ class MissionRunner:
         )
         monitor.start()
         return monitor
+
+    def _link_or_log(
+        self, monitor: LinkMonitor, log: LogPump
+    ) -> Callable[[float], tuple[PolicyAction, str] | None]:
+        """The link monitor's verdict, else ``policy.log_lost`` once the log's writer stopped."""
+        policy = self.config.policy.log_lost
+
+        def verdict(now: float) -> tuple[PolicyAction, str] | None:
+            link = monitor.decision(now)
+            if link is not None and link[0] is not PolicyAction.CONTINUE:
+                return link
+            error = log.sink.error
+            if error is not None and policy is not PolicyAction.CONTINUE:
+                return policy, f"flight log lost ({error})"
+            return link
+
+        return verdict
 
     @staticmethod
     def _health(log: LogPump, swing: RunnerSwing) -> dict[str, Any]:

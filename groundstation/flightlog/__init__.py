@@ -7,6 +7,7 @@ module                         job
 ``sink``                       the seam between producers and the writer (:class:`LogSink`,
                                :class:`LogClock`)
 ``recorder``                   the writer (:class:`FlightRecorder`) and its flush thread
+``recorder_process``           the writer in a process of its own (the flight app's sink)
 ``encoding``                   messages as JSON bytes; validation against the schemas
 ``provenance``                 the ``twinlift`` metadata record: mission, versions, git
 ``reader``                     :func:`read_log`, also of truncated and damaged files
