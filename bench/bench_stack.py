@@ -231,13 +231,20 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
     period = np.array([r["period_s"] for r in rows[1:] if r.get("period_s") is not None], float)
     ages: dict[str, list[float]] = {}
     predicted: dict[str, list[float]] = {}
+    residual: dict[str, list[float]] = {}
+    locked = 0
     for r in rows:
-        for k, v in (r.get("input_ages") or {}).items():
+        in_ages = r.get("input_ages") or {}
+        for k, v in in_ages.items():
             if v is not None:
                 ages.setdefault(k, []).append(v)
         for k, v in (r.get("prediction_s") or {}).items():
             if v is not None:
                 predicted.setdefault(k, []).append(v)
+                if in_ages.get(k) is not None:
+                    # What is left unpredicted of the sample's age at the tick.
+                    residual.setdefault(k, []).append(in_ages[k] - v)
+        locked += bool(r.get("locked"))
     missed = rows[-1]["missed_deadlines"] - rows[0]["missed_deadlines"] if rows else -1
     delays: list[float] = []
     for t, m in iter_messages(log, "/truth"):
@@ -268,6 +275,10 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
         "prediction_ms": {
             k: {"p50": 1e3 * pct(v, 50), "p99": 1e3 * pct(v, 99)} for k, v in predicted.items()
         },
+        "age_after_prediction_ms": {
+            k: {"p50": 1e3 * pct(v, 50), "p99": 1e3 * pct(v, 99)} for k, v in residual.items()
+        },
+        "locked_ticks": locked,
         "loop_delay_p50_ms": 1e3 * pct(delays, 50),
         "loop_delay_p99_ms": 1e3 * pct(delays, 99),
         "loop_delays": len(delays),
@@ -343,6 +354,20 @@ def show(results: dict[str, dict[str, Any]]) -> None:
                 for r in results.values()
             ],
         )
+    for k in sorted({k for r in results.values() for k in r.get("age_after_prediction_ms", {})}):
+        row(
+            f"age left after prediction p50/p99 ms: {k}",
+            [
+                f"{f(a['p50'])} / {f(a['p99'])}"
+                if (a := r.get("age_after_prediction_ms", {}).get(k))
+                else "-"
+                for r in results.values()
+            ],
+        )
+    row(
+        "ticks run on the inputs' arrival",
+        [str(r.get("locked_ticks", 0)) for r in results.values()],
+    )
     row(
         "loop delay p50 / p99 ms (truth)",
         [f"{f(r['loop_delay_p50_ms'])} / {f(r['loop_delay_p99_ms'])}" for r in results.values()],

@@ -10,7 +10,10 @@ on its own: no tick, no setpoint, so a stalled ground station ends in the
 vehicles' failsafe.
 
 The ticks follow a deadline grid (:mod:`~groundstation.flight.schedule`) started
-just after the inputs usually arrive and nudged to follow their phase.
+just after the inputs usually arrive and nudged to follow their phase; locked to the
+inputs (``lock``, :mod:`~groundstation.flight.lock`), a tick runs as soon as their
+samples of the period are in, the grid being the safety net, and with ``predict``
+each input is carried to the tick's time.
 
 Stale inputs: a sample is stale once older than its limit, and the policy's
 grace counts from that moment (sample time + limit). Only swing samples of
@@ -43,6 +46,7 @@ from groundstation.flight.judgement import (
     judge_inputs,
     stale_since,
 )
+from groundstation.flight.lock import MIN_SPACING, InputLock, lock_slack, predict_inputs
 from groundstation.flight.schedule import (
     MAX_PHASE_NUDGE_S,
     PHASE_DEADBAND_S,
@@ -141,6 +145,9 @@ class LoopStats:
     long_dt_ticks: int = 0
     last_latency_s: float = math.nan
     last_ages: dict[str, float] = field(default_factory=dict)
+    #: Ticks run on the locked inputs' arrival, and at the deadline (an input late).
+    locked_ticks: int = 0
+    deadline_ticks: int = 0
 
 
 @dataclass(frozen=True)
@@ -178,6 +185,8 @@ class ControlLoop:
         ``record(topic, message)`` for the flight log, or None.
     controller_name
         Name logged with each output (default: the controller's own).
+    lock, predict
+        The mission's ``[control] lock`` and ``predict`` (:mod:`~groundstation.flight.lock`).
 
     Attributes
     ----------
@@ -203,6 +212,8 @@ class ControlLoop:
         rate_hz: float = 100.0,
         record: RecordFn | None = None,
         controller_name: str = "",
+        lock: str = "none",
+        predict: bool = False,
     ) -> None:
         v1, v2 = vehicles
         self.vehicles: tuple[VehicleLike, VehicleLike] = (v1, v2)
@@ -227,9 +238,18 @@ class ControlLoop:
         self._last_swing = (0.0, 0.0)
         self._last_t: float | None = None
         self._last_dt = math.nan
+        self._prediction: dict[str, float] | None = None
         self.enforce_limits = True
         #: Start the schedule just after the inputs usually arrive (see ``aligned_start``).
         self.align = True
+        self.lock = InputLock(lock, (v1, v2, swing))
+        notify = self.lock.notifier()
+        for link in (v1, v2, swing):
+            if self.lock.enabled and hasattr(link, "on_sample"):
+                link.on_sample = notify
+        self.predict = bool(predict)
+        self._locked = False
+        self._last_wake: float | None = None
 
     def restart_clock(self, t_mono: float | None = None) -> None:
         """Make ``t_mono`` (now) time zero of the controller (a fresh controller's start)."""
@@ -350,9 +370,24 @@ class ControlLoop:
         else:
             self._last_swing = (self._last_swing[0], 0.0)
         swing_angle, swing_rate = self._last_swing
-        state = SystemState(
-            s1.position, s2.position, s1.velocity, s2.velocity, swing_angle, swing_rate
-        )
+        xi1, xi2 = s1.position, s2.position
+        self._prediction = None
+        if self.predict:
+            p = predict_inputs(
+                now,
+                ((xi1, s1.velocity, s1.t_mono), (xi2, s2.velocity, s2.t_mono)),
+                None if sw is None else (swing_angle, swing_rate, sw.t_mono),
+                max_s=tel_age,
+                fresh=(
+                    "telemetry1" not in judged.stale,
+                    "telemetry2" not in judged.stale,
+                    swing_since is None and sw is not None,
+                ),
+            )
+            (xi1, xi2), self._prediction = p.positions, p.amounts
+            if sw is not None:
+                swing_angle = p.swing_angle
+        state = SystemState(xi1, xi2, s1.velocity, s2.velocity, swing_angle, swing_rate)
         limit_reasons = (
             check_limits(
                 (s1.position, s2.position), (a1.q_enu_flu, a2.q_enu_flu), swing_angle, self.limits
@@ -430,6 +465,8 @@ class ControlLoop:
             latency_s=latency,
             controller_dt_s=self._last_dt,
             phase=self.phase,
+            locked=self._locked if self.lock.enabled else None,
+            prediction_s=self._prediction,
         )
         self.record(logschema.CONTROL_TIMING_TOPIC, msg)
 
@@ -439,10 +476,30 @@ class ControlLoop:
         v1, v2 = self.vehicles
         return [list(v1.arrivals), list(v2.arrivals), list(self.swing.arrivals)]
 
+    @property
+    def _margin(self) -> float:
+        # Locked, the deadline sits a slack after the inputs: they, not it, start the tick.
+        return lock_slack(self.period) if self.lock.enabled else 3e-4
+
+    async def _wait_tick(self, deadline: float) -> float:
+        """Sleep until the tick is due (its deadline, or its locked inputs); the wake time."""
+        if not self.lock.enabled:
+            return await sleep_until(deadline)
+        last = self._last_wake
+        since = -math.inf if last is None else last
+        if last is not None and time.monotonic() < last + MIN_SPACING * self.period:
+            await sleep_until(min(deadline, last + MIN_SPACING * self.period))
+        self._locked = await self.lock.wait(since, deadline, time.monotonic)
+        if self._locked:
+            self.stats.locked_ticks += 1
+        else:
+            self.stats.deadline_ticks += 1
+        return time.monotonic()
+
     def phase_error(self, schedule: DeadlineSchedule) -> float:
         """Signed shift (s, within +-T/2) that would put the grid at the inputs' best phase."""
         nxt = schedule.next_deadline
-        delta = aligned_start(nxt, self.period, self._arrivals()) - nxt
+        delta = aligned_start(nxt, self.period, self._arrivals(), self._margin) - nxt
         if delta > self.period / 2:
             delta -= self.period
         return delta if abs(delta) > PHASE_DEADBAND_S else 0.0
@@ -461,14 +518,15 @@ class ControlLoop:
         now = time.monotonic()
         t0 = now + self.period
         if self.align:
-            t0 = aligned_start(now + self.period, self.period, self._arrivals())
+            t0 = aligned_start(now + self.period, self.period, self._arrivals(), self._margin)
         schedule = DeadlineSchedule(self.period, t0)
         realign_every = max(1, int(round(self.rate_hz)))  # about once a second
         pending_shift = 0.0
         t_end = None if duration_s is None else schedule.t0 + duration_s
         result: TickResult | None = None
         while True:
-            wake = await sleep_until(schedule.next_deadline)
+            wake = await self._wait_tick(schedule.next_deadline)
+            self._last_wake = wake
             timing = schedule.tick(wake)
             result = self.step(timing)
             if result.decision.action is not PolicyAction.CONTINUE:

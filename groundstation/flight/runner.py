@@ -321,6 +321,8 @@ class MissionRunner:
                 rate_hz=m.control.rate_hz,
                 record=log.record,
                 controller_name=self.controller_name,
+                lock=m.control.lock,
+                predict=m.control.predict,
             )
             return self.loop
 

@@ -35,6 +35,7 @@ import collections
 import contextlib
 import ssl
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
@@ -187,6 +188,8 @@ class SwingLink:
         self.history: collections.deque[SwingReading] = collections.deque(maxlen=8192)
         #: Receive times of the latest samples (not drained: the loop aligns to them).
         self.arrivals: collections.deque[float] = collections.deque(maxlen=64)
+        #: Called after each sample (a locked tick's wake-up).
+        self.on_sample: Callable[[], None] | None = None
         self.received = 0
         self.bad_payloads = 0
         self.seq_gaps = 0
@@ -385,6 +388,9 @@ class SwingLink:
         self.arrivals.append(arrival)
         self.received += 1
         self._new_sample.set()
+        hook = self.on_sample
+        if hook is not None:
+            hook()
 
     @property
     def calibrated(self) -> bool:

@@ -125,9 +125,17 @@ def control_timing(
     latency_s: float,
     controller_dt_s: float,
     phase: str,
+    locked: bool | None = None,
+    prediction_s: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
-    """``/control/timing``: when the tick ran, its inputs' ages and the loop's counters so far."""
+    """``/control/timing``: when the tick ran, its inputs' ages and the loop's counters so far.
+
+    ``locked``: whether the tick ran on its locked inputs' arrival (None: not locked);
+    ``prediction_s``: how far each input was predicted to the tick (None: no prediction).
+    """
     return {
+        "locked": locked,
+        "prediction_s": None if prediction_s is None else dict(prediction_s),
         "tick": timing.tick,
         "period_s": timing.period,
         "lateness_s": timing.lateness,

@@ -222,6 +222,8 @@ class VehicleLink:
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
         self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
+        #: Called (on MAVSDK's thread) after each position sample: wakes a locked tick.
+        self.on_sample: Callable[[], None] | None = None
         self.plausibility = plausibility or TelemetryPlausibility()
         #: Samples physics does not allow (a forged or broken source), newest last.
         self.implausible: collections.deque[Implausible] = collections.deque(maxlen=64)
@@ -267,6 +269,9 @@ class VehicleLink:
         self._state = sample
         self.state_history.append(sample)
         self.arrivals.append(sample.t_mono)
+        hook = self.on_sample
+        if hook is not None:
+            hook()
 
     def _on_att(self, q: Any, _ud: Any = None) -> None:
         if not all(math.isfinite(c) for c in (q.w, q.x, q.y, q.z)):

@@ -104,6 +104,10 @@ class ControlSettings:
     adaptive: AdaptiveGains
     pid: PidGains
     antiswing: AntiSwingSettings = AntiSwingSettings()
+    #: What a tick waits for (``groundstation.flight.lock``): none, telemetry, swing, all.
+    lock: str = "telemetry"
+    #: Carry each input to the tick's time (positions from velocities, theta from its rate).
+    predict: bool = True
 
 
 @dataclass(frozen=True)
@@ -229,6 +233,8 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
     except ControllerError as exc:
         raise MissionError("control", str(exc), source) from None
     antiswing = _antiswing(c.table("antiswing"), source)
+    lock = c.choice("lock", ControlSettings.lock, ("none", "telemetry", "swing", "all"))
+    predict = c.boolean("predict", ControlSettings.predict)
     a.done()
     pt.done()
     c.done()
@@ -280,7 +286,7 @@ def _parse(data: dict[str, Any], source: str | None, name_hint: str) -> dict[str
         "system": params,
         "start": start,
         "target": target,
-        "control": ControlSettings(rate, adaptive, pid, antiswing),
+        "control": ControlSettings(rate, adaptive, pid, antiswing, lock, predict),
         "setpoint": SetpointSettings(limits, (models[0], models[1])),
         "reference": reference,
     }
