@@ -47,6 +47,7 @@ from bench_gs_loop import hold_mission  # noqa: E402
 from groundstation.flightlog.reader import iter_messages, read_log  # noqa: E402
 from groundstation.missions import load_mission  # noqa: E402
 from sim_bridge.stack import fly_emulated  # noqa: E402
+from twinlift import aio as twinlift_aio  # noqa: E402
 from twinlift.tables import dump_toml  # noqa: E402
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -402,7 +403,8 @@ def main(argv: list[str] | None = None) -> int:
             mission = bench_mission(args.mission, rate, dur, Path(tmp), args.grace)
             print(f"(load average {os.getloadavg()[0]:.2f} before the {rate:g} Hz run)", flush=True)
             log_dir = Path(args.log_dir) if args.log_dir else Path(tmp)
-            results[f"{rate:g}"] = asyncio.run(one_run(mission, log_dir, args.insecure))
+            results[f"{rate:g}"] = twinlift_aio.run(one_run(mission, log_dir, args.insecure))
+    print(f"\nevent loop: {twinlift_aio.event_loop_kind()}")
     show(results)
     for k, r in results.items():
         if r["reason"]:

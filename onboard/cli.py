@@ -36,6 +36,7 @@ from onboard.keys import check_key_path, generate_key_file
 from onboard.launch import READY
 from onboard.signing import key_fingerprint
 from onboard.watchdog import Failsafe
+from twinlift import aio as twinlift_aio
 from twinlift.tables import Table
 
 if TYPE_CHECKING:
@@ -326,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             stream=sys.stderr,
         )
         cfg = config_from_args(args)
-        return asyncio.run(run_router(cfg, args.status_file))
+        return twinlift_aio.run(run_router(cfg, args.status_file))
     except ConfigError as exc:
         print(f"onboard: error: {exc}", file=sys.stderr)
         return 2

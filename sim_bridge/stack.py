@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge.errors import SimBridgeError
+from twinlift import aio as twinlift_aio
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
 
@@ -506,7 +507,7 @@ def run(args: argparse.Namespace) -> int:
     figures: list[FlightFigures] = []
     for name in controllers:
         try:
-            result = asyncio.run(
+            result = twinlift_aio.run(
                 fly_emulated(
                     mission,
                     name,

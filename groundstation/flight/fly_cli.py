@@ -23,6 +23,7 @@ from groundstation.flight.config import FlightConfig, FlightConfigError
 from groundstation.flight.phases import Phase
 from groundstation.flight.runner import FlightResult, MissionRunner
 from groundstation.missions import Mission
+from twinlift import aio as twinlift_aio
 
 if TYPE_CHECKING:
     from groundstation.core.metrics import FlightMetrics, TableOne
@@ -275,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2
-    result = asyncio.run(
+    result = twinlift_aio.run(
         fly(
             mission,
             args.controller,

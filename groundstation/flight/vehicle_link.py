@@ -159,27 +159,26 @@ def wire_attitude(q_enu_flu: ArrayLike) -> Vec:
     return q_enu_flu_to_ned_frd(q_enu_flu)
 
 
+#: SET_ATTITUDE_TARGET's fields as libmav's JSON, written by a format string: json.dumps of the
+#: dict cost ~90 us more CPU per setpoint (bench/bench_send_path.py).
+_SETPOINT_JSON = (
+    '{{"time_boot_ms":{},"target_system":{},"target_component":1,"type_mask":7,'
+    '"q":[{!r},{!r},{!r},{!r}],"body_roll_rate":0.0,"body_pitch_rate":0.0,'
+    '"body_yaw_rate":0.0,"thrust":{!r},"thrust_body":[0.0,0.0,0.0]}}'
+)  # type_mask 7 = _TYPE_MASK_ATTITUDE_THRUST
+
+
 def _setpoint_json(
     target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float, stamp_ms: int = 0
 ) -> str:
-    return json.dumps(
-        {
-            "time_boot_ms": stamp_ms,
-            "target_system": target_system,
-            "target_component": 1,
-            "type_mask": _TYPE_MASK_ATTITUDE_THRUST,
-            "q": [
-                float(q_ned_frd[0]),
-                float(q_ned_frd[1]),
-                float(q_ned_frd[2]),
-                float(q_ned_frd[3]),
-            ],
-            "body_roll_rate": 0.0,
-            "body_pitch_rate": 0.0,
-            "body_yaw_rate": 0.0,
-            "thrust": float(thrust),
-            "thrust_body": [0.0, 0.0, 0.0],
-        }
+    return _SETPOINT_JSON.format(
+        int(stamp_ms),
+        int(target_system),
+        float(q_ned_frd[0]),
+        float(q_ned_frd[1]),
+        float(q_ned_frd[2]),
+        float(q_ned_frd[3]),
+        float(thrust),
     )
 
 
