@@ -16,6 +16,12 @@ the messages are handled, and the step after a new setpoint runs right away
 (up to ``_LEAD_STEPS`` ahead of the clock), so the setpoint is flown within
 a wake-up plus a short burst of its arrival.
 
+The physics runs in the world's compiled kernel (:meth:`World.advance
+<sim_bridge.physics.World.advance>`, ~15x cheaper per step than the Python step when
+numba is there): the steps of a burst that carry no event (no autopilot work before
+them, no IMU or truth sample after them, no setpoint waiting) go to the kernel in one
+call; every step with an event is taken alone, as before.
+
 A step starting more than one period after the later of its deadline and
 the wake planned for it is an overrun (a late wake or a slow burst); more
 than 50 ms behind, the schedule is reset (counted as a resync) rather than
@@ -48,6 +54,7 @@ __all__ = ["Bridge", "BridgeStats"]
 _RESYNC_AFTER_S = 0.05
 _MAX_LAG_STEPS = 5  # sleep at most this many steps: bounds the lag and a burst's length
 _LEAD_STEPS = 2  # a setpoint may run physics this many steps ahead of the clock
+_MAX_FREE_STEPS = 50  # event-free steps in one kernel call, at most
 _LATENCY_SAMPLES = 200_000
 _WORK_BINS_PER_S = 20_000  # 50 us bins
 _WORK_BINS = 401  # up to 20 ms; the last bin holds everything longer
@@ -120,6 +127,16 @@ class BridgeStats:
                     "max": round(float(wake.max()), 3),
                 }
         return out
+
+
+def _warm_kernel(world: World) -> None:
+    """Load (or compile) the physics kernel before any clock starts: one step of a copy."""
+    try:
+        twin = World(world.config)
+        twin.reset([v.position for v in world.vehicles])
+        twin.advance(twin.dt)
+    except Exception:  # noqa: BLE001 - only a warm-up: the real first step pays instead
+        return
 
 
 class Bridge:
@@ -238,6 +255,7 @@ class Bridge:
             self.imu = CargoImu(cfg.imu, np.random.default_rng(int(seeds[2])), g=wcfg.g)
         if cfg.truth.enabled:
             self.truth = TruthPublisher(cfg.truth.host, cfg.truth.port)
+        _warm_kernel(world)
 
     def close(self) -> None:
         """Close everything that was opened (safe to call twice)."""
@@ -380,7 +398,46 @@ class Bridge:
                 self.stats.overruns += 1
                 self._t0 += behind
                 return
-            self._step(now)
+            due = int(behind / dt_wall) + 1
+            free = min(due, self._free_steps(t_end))
+            if free > 1:
+                self._free_burst(free, now)
+            else:
+                self._step(now)
+
+    def _free_steps(self, t_end: float) -> int:
+        """How many steps from now carry no event (see the module docstring)."""
+        if self._pending_latency or self._pending_stamps:
+            return 0
+        world = self.world
+        dt, t = world.dt, world.t
+        # Step j (0-based) starts at t + j dt: free while before the autopilots' next work,
+        # and while the state after it (t + (j + 1) dt) is not an IMU or truth sample.
+        ap = self._ap_wake - 1e-9 - t
+        sensor = min(self._next_imu, self._next_truth, t_end) - 1e-9 - t
+        if ap <= 0.0 or sensor <= 0.0:
+            return 0
+        cap = _MAX_FREE_STEPS * dt
+        before_ap = math.ceil(ap / dt) if ap < cap else _MAX_FREE_STEPS
+        before_sensor = math.ceil(sensor / dt) - 1 if sensor < cap else _MAX_FREE_STEPS
+        return max(0, min(before_ap, before_sensor, _MAX_FREE_STEPS))
+
+    def _free_burst(self, n: int, started: float) -> None:
+        """``n`` event-free steps in one call of the world's kernel."""
+        world, stats = self.world, self.stats
+        dt_wall = world.dt / self.realtime_factor
+        lag = started - (self._t0 + self._k * dt_wall)
+        stats.max_lag_s = max(stats.max_lag_s, lag)
+        late = lag - _MAX_LAG_STEPS * dt_wall
+        stats.max_lateness_s = max(stats.max_lateness_s, late)
+        if late > dt_wall:
+            stats.overruns += 1
+        world.advance(n * world.dt)
+        self._k += n
+        stats.steps += n
+        work = stats.work_histogram
+        per_step = (time.monotonic() - started) / n
+        work[min(int(per_step * _WORK_BINS_PER_S), len(work) - 1)] += n
 
     def _step(self, started: float) -> None:
         """One physics step with the autopilots' and sensors' work due at its sim time."""
@@ -427,7 +484,7 @@ class Bridge:
             if len(self._loop_delays) < 1000:
                 self._loop_delays.extend((i, t - ts) for i, ts in self._pending_stamps)
             self._pending_stamps.clear()
-        world.step()
+        world.advance(world.dt)  # the compiled kernel when there is one
         self._k += 1
         stats.steps += 1
         t = world.t
