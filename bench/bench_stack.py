@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import sys
 import tempfile
@@ -168,7 +169,12 @@ def cpu_by_role(
 
 
 def bench_mission(
-    name: str, rate_hz: float, duration_s: float, workdir: Path, grace_s: float
+    name: str,
+    rate_hz: float,
+    duration_s: float,
+    workdir: Path,
+    grace_s: float,
+    control: dict[str, Any] | None = None,
 ) -> Any:
     """Hold the start formation for ``duration_s`` at ``rate_hz``; a loaded machine's late
     sample is measured, not flown into the hold: stale inputs get ``grace_s`` (still a
@@ -176,6 +182,7 @@ def bench_mission(
     base = hold_mission(name, rate_hz, duration_s, workdir)
     raw = json.loads(json.dumps(base.raw))
     raw.setdefault("policy", {}).update({"stale_grace_s": grace_s, "stale_swing": "continue"})
+    raw["control"].update(control or {})
     path = workdir / f"bench_stack_{rate_hz:g}.toml"
     path.write_text(dump_toml(raw))
     return load_mission(path)
@@ -252,6 +259,13 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
         if t0 <= t < end:
             delays.extend(d for _v, d in m.get("loop_delays") or ())
     swing_lat = [m["age_s"] for t, m in iter_messages(log, "/swing/sample") if t0 <= t < end]
+    # Control quality (truth): the hold's position error and the swing, over the transport.
+    target = np.concatenate([mission.target.xi1, mission.target.xi2])
+    errs, swings = [], []
+    for t, m in iter_messages(log, "/truth"):
+        if t0 <= t < end and m.get("xi1") is not None:
+            errs.append(np.linalg.norm(np.concatenate([m["xi1"], m["xi2"]]) - target))
+            swings.append(m["swing_angle"])
     ticks = len(rows)
     gcs = procs.get("groundstation", {"cpu_s": float("nan"), "cpu_pct": float("nan")})
     emu = procs.get("emulator", {"cpu_pct": float("nan"), "wakes_per_s": float("nan")})
@@ -285,6 +299,12 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
         "loop_delays": len(delays),
         "swing_latency_p50_ms": 1e3 * pct(swing_lat, 50),
         "swing_latency_p99_ms": 1e3 * pct(swing_lat, 99),
+        "hold_error_rms_mm": 1e3 * float(np.sqrt(np.mean(np.square(errs)))) if errs else math.nan,
+        "swing_rms_deg": float(np.degrees(np.sqrt(np.mean(np.square(swings)))))
+        if swings
+        else math.nan,
+        "lock": mission.control.lock,
+        "predict": mission.control.predict,
         "load_avg": [round(x, 2) for x in load0],
         "load_avg_after": [round(x, 2) for x in load1],
     }
@@ -373,6 +393,9 @@ def show(results: dict[str, dict[str, Any]]) -> None:
         "loop delay p50 / p99 ms (truth)",
         [f"{f(r['loop_delay_p50_ms'])} / {f(r['loop_delay_p99_ms'])}" for r in results.values()],
     )
+    row("lock / predict", [f"{r['lock']} / {r['predict']}" for r in results.values()])
+    row("hold error RMS mm (truth)", [f(r["hold_error_rms_mm"]) for r in results.values()])
+    row("swing RMS deg (truth)", [f(r["swing_rms_deg"], 3) for r in results.values()])
     row(
         "swing sensor -> gs p50 / p99 ms",
         [
@@ -390,6 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.add_argument("--insecure", action="store_true", help="every router unsigned")
     p.add_argument("--log-dir", metavar="DIR", help="keep the flight logs there")
+    p.add_argument("--lock", choices=("none", "telemetry", "swing", "all"), help="[control] lock")
+    p.add_argument(
+        "--predict", choices=("on", "off"), help="[control] predict (default: the mission's)"
+    )
     p.add_argument(
         "--grace", type=float, default=1.0, metavar="S", help="policy stale_grace_s (default 1)"
     )
@@ -400,7 +427,12 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="twinlift-bench-stack-") as tmp:
         for rate, dur in runs:
-            mission = bench_mission(args.mission, rate, dur, Path(tmp), args.grace)
+            control: dict[str, Any] = {}
+            if args.lock:
+                control["lock"] = args.lock
+            if args.predict:
+                control["predict"] = args.predict == "on"
+            mission = bench_mission(args.mission, rate, dur, Path(tmp), args.grace, control)
             print(f"(load average {os.getloadavg()[0]:.2f} before the {rate:g} Hz run)", flush=True)
             log_dir = Path(args.log_dir) if args.log_dir else Path(tmp)
             results[f"{rate:g}"] = twinlift_aio.run(one_run(mission, log_dir, args.insecure))

@@ -251,3 +251,33 @@ def test_a_machine_too_slow_for_the_factor_resyncs_instead_of_bursting_forever()
     assert stats.resyncs >= 1 and stats.overruns >= stats.resyncs
     # Each resync drops the backlog: never more than the 50 ms threshold (plus a step) behind.
     assert stats.max_lag_s < 0.05 + 0.01, stats.max_lag_s
+
+
+def test_event_free_steps_in_one_kernel_call_keep_every_sample_on_its_own_step() -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    world = World()
+    world.reset(((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0)))
+    cfg = EmulatorConfig.from_dict(
+        {"imu": {"enabled": False}, "truth": {"port": rx.getsockname()[1], "rate_hz": 100.0}}
+    )
+    cfg = cfg.with_overrides(gcs_ports=(9, 9))
+    try:
+        with Bridge(world, cfg, on_ground=False, realtime_factor=2.0) as bridge:
+            stats = bridge.run(duration=0.5)
+        times = []
+        while True:
+            try:
+                times.append(decode_truth(rx.recv(65536))["t"])
+            except BlockingIOError:
+                break
+    finally:
+        rx.close()
+    assert stats.steps == 500 and world.t == pytest.approx(0.5)
+    # Truth after every 10th step, at its own sim time, none lost to the batching (the
+    # first one goes out after the first step, as it always did).
+    assert times[0] == pytest.approx(0.001) and len(times) >= 49
+    ks = [t * 100 for t in times[1:]]
+    assert all(abs(k - round(k)) < 1e-6 for k in ks), times[:5]
+    assert [round(k) for k in ks] == list(range(1, len(ks) + 1))
