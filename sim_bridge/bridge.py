@@ -129,6 +129,22 @@ class BridgeStats:
         return out
 
 
+def _free_steps(bridge: Bridge, t_end: float) -> int:
+    """How many steps from now carry no event (see the module docstring)."""
+    world = bridge.world
+    dt, t = world.dt, world.t
+    # Step j (0-based) starts at t + j dt: free while before the autopilots' next work,
+    # and while the state after it (t + (j + 1) dt) is not an IMU or truth sample.
+    ap = bridge._ap_wake - 1e-9 - t
+    sensor = min(bridge._next_imu, bridge._next_truth, t_end) - 1e-9 - t
+    if ap <= 0.0 or sensor <= 0.0:
+        return 0
+    cap = _MAX_FREE_STEPS * dt
+    before_ap = math.ceil(ap / dt) if ap < cap else _MAX_FREE_STEPS
+    before_sensor = math.ceil(sensor / dt) - 1 if sensor < cap else _MAX_FREE_STEPS
+    return max(0, min(before_ap, before_sensor, _MAX_FREE_STEPS))
+
+
 def _warm_kernel(world: World) -> None:
     """Load (or compile) the physics kernel before any clock starts: one step of a copy."""
     try:
@@ -399,28 +415,12 @@ class Bridge:
                 self._t0 += behind
                 return
             due = int(behind / dt_wall) + 1
-            free = min(due, self._free_steps(t_end))
+            pending = bool(self._pending_latency or self._pending_stamps)
+            free = 0 if pending else min(due, _free_steps(self, t_end))
             if free > 1:
                 self._free_burst(free, now)
             else:
                 self._step(now)
-
-    def _free_steps(self, t_end: float) -> int:
-        """How many steps from now carry no event (see the module docstring)."""
-        if self._pending_latency or self._pending_stamps:
-            return 0
-        world = self.world
-        dt, t = world.dt, world.t
-        # Step j (0-based) starts at t + j dt: free while before the autopilots' next work,
-        # and while the state after it (t + (j + 1) dt) is not an IMU or truth sample.
-        ap = self._ap_wake - 1e-9 - t
-        sensor = min(self._next_imu, self._next_truth, t_end) - 1e-9 - t
-        if ap <= 0.0 or sensor <= 0.0:
-            return 0
-        cap = _MAX_FREE_STEPS * dt
-        before_ap = math.ceil(ap / dt) if ap < cap else _MAX_FREE_STEPS
-        before_sensor = math.ceil(sensor / dt) - 1 if sensor < cap else _MAX_FREE_STEPS
-        return max(0, min(before_ap, before_sensor, _MAX_FREE_STEPS))
 
     def _free_burst(self, n: int, started: float) -> None:
         """``n`` event-free steps in one call of the world's kernel."""

@@ -1,9 +1,10 @@
-"""The event loop a TwinLift process runs on: uvloop when it is installed and asked for.
+"""The event loop a TwinLift process runs on: uvloop when it is installed, else the standard one.
 
-``TWINLIFT_EVENT_LOOP`` chooses: ``asyncio`` (the standard loop, the default) or
-``uvloop``; uvloop asked for but not installed falls back to the standard loop with a
-warning. (Measured with ``bench/bench_stack.py``: see issue 11's report for why the
-standard loop stays the default.)
+``TWINLIFT_EVENT_LOOP`` chooses: ``auto`` (the default: uvloop if it is installed, the
+``fast`` extra brings it), ``uvloop`` (the same, with a warning when it is missing) or
+``asyncio`` (the standard loop). Measured with ``bench/bench_stack.py`` at 100 Hz
+(issue 11): uvloop costs the flight app about 10 % and the routers about 15 % less CPU
+per tick than the standard loop.
 """
 
 from __future__ import annotations
@@ -22,17 +23,18 @@ EVENT_LOOP_ENV = "TWINLIFT_EVENT_LOOP"
 
 def event_loop_kind() -> str:
     """``uvloop`` or ``asyncio``: what :func:`run` will use here."""
-    want = os.environ.get(EVENT_LOOP_ENV, "asyncio").strip().lower() or "asyncio"
-    if want != "uvloop":
+    want = os.environ.get(EVENT_LOOP_ENV, "auto").strip().lower() or "auto"
+    if want not in ("uvloop", "auto"):
         return "asyncio"
     try:
         import uvloop  # noqa: F401
     except ImportError:
-        print(
-            f"twinlift: {EVENT_LOOP_ENV}=uvloop but uvloop is not installed; "
-            "running on the standard event loop",
-            file=sys.stderr,
-        )
+        if want == "uvloop":
+            print(
+                f"twinlift: {EVENT_LOOP_ENV}=uvloop but uvloop is not installed; "
+                "running on the standard event loop",
+                file=sys.stderr,
+            )
         return "asyncio"
     return "uvloop"
 
