@@ -131,6 +131,7 @@ def simulate(
     *,
     reference: Reference | str | None = None,
     wall_limit_s: float | None = None,
+    predict: bool = False,
 ) -> SimulationResult:
     """Fly ``mission`` with the named controller against the physics world.
 
@@ -144,6 +145,10 @@ def simulate(
         ``[reference]`` (``step``, ``smooth``, ``shaped``, ``waypoints``), or ``None`` for
         the mission's own. A named one is planned and checked against the limits first
         (a :class:`~groundstation.errors.MissionError` if it breaks one).
+    predict
+        Carry the delayed measurements forward by ``[sensors] latency_s`` before the
+        controller sees them (positions from velocities, theta from its rate), as the flight
+        app's ``[control] predict`` does with each input's age (``bench/bench_prediction.py``).
     """
     duration = mission.duration_s if duration_s is None else float(duration_s)
     # [limits] belongs to the flight app: read it with its own reader.
@@ -170,7 +175,7 @@ def simulate(
     rng = np.random.default_rng([noise.seed if seed is None else seed, 1])
 
     period = 1.0 / mission.control.rate_hz
-    sensors = _Sensors(noise, rng, period)
+    sensors = _Sensors(noise, rng, period, predict=predict)
     n_ticks = int(round(duration / period)) + 1
     t_log = np.empty(n_ticks)
     xi_log = np.empty((n_ticks, 2, 3))
@@ -291,8 +296,11 @@ class _Sensors:
     the record is that long), plus a constant bias, plus fresh noise each tick.
     """
 
-    def __init__(self, noise: SensorNoise, rng: np.random.Generator, period: float) -> None:
+    def __init__(
+        self, noise: SensorNoise, rng: np.random.Generator, period: float, predict: bool = False
+    ) -> None:
         self.noise = noise
+        self.predict = predict
         self.rng = rng
         lag = noise.latency_s / period
         self.lag_ticks = int(math.floor(lag))
@@ -326,6 +334,10 @@ class _Sensors:
             old = a + self.lag_frac * (b - a)
             p1, p2, u1, u2 = old[0:3], old[3:6], old[6:9], old[9:12]
             theta, theta_rate = float(old[12]), float(old[13])
+            if self.predict:
+                lat = self.noise.latency_s
+                p1, p2 = p1 + u1 * lat, p2 + u2 * lat
+                theta += theta_rate * lat
         k = self.drawn
         if k == len(self.block):
             # Noise for _BLOCK ticks at once: the same numbers, in the same order, as
