@@ -200,3 +200,21 @@ def test_no_takeoff_after_arming_disarms() -> None:
     assert h.autopilots[0].armed
     h.run(1.0)
     assert not h.autopilots[0].armed
+
+
+def test_a_changed_interval_keeps_the_streams_common_phase():
+    from sim_bridge.autopilot.streams import StreamSchedule
+    from sim_bridge.config import TelemetryConfig
+
+    s = StreamSchedule(TelemetryConfig())
+    s.stagger(0.0, spacing=0.0)
+    # The rate requests arrive mid-period, at different times: both streams stay on the
+    # 10 ms grid the others share, so a tick finds attitude and position of one instant.
+    assert s.set_interval("ATTITUDE_QUATERNION", 10_000, 0.0437)
+    assert s.set_interval("LOCAL_POSITION_NED", 10_000, 0.0462)
+    sent = {}
+    for k in range(44, 80):
+        for msgid in s.due(k * 1e-3):
+            sent.setdefault(s.name_of(msgid), []).append(k)
+    assert sent["ATTITUDE_QUATERNION"] == [50, 60, 70]
+    assert sent["LOCAL_POSITION_NED"] == [50, 60, 70]

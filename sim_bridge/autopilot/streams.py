@@ -50,6 +50,9 @@ class StreamSchedule:
             self._default[name] = 1.0 / hz if hz > 0 else math.inf
         self._intervals = dict(self._default)
         self._next_due: dict[str, float] = {}
+        #: Where each stream's grid starts (``stagger``): a changed interval keeps it, so
+        #: streams of one rate stay on one step (one wake-up per period, ages in step).
+        self._origin: dict[str, float] = {}
         self._ids = {name: msgid for name, (msgid, _) in STREAMS.items()}
         self._names = {msgid: name for name, msgid in self._ids.items()}
         #: Earliest deadline of any stream (most steps send nothing).
@@ -100,9 +103,16 @@ class StreamSchedule:
             self._intervals[name] = self._default[name]
         else:
             self._intervals[name] = max(interval_us * 1e-6, _MIN_INTERVAL_S)
-        self._next_due[name] = t
-        self.next_any = t
-        self.next_urgent = t
+        iv, origin = self._intervals[name], self._origin.get(name)
+        if origin is None or iv == math.inf:
+            due = t
+        else:
+            # The first deadline at or after t on the stream's own grid (not at t: the
+            # request's arrival would set a phase of its own).
+            due = origin + math.ceil((t - origin) / iv - 1e-6) * iv
+        self._next_due[name] = due
+        self.next_any = min(self.next_any, due)
+        self.next_urgent = min(self.next_urgent, due)
         return True
 
     def interval_us(self, name: str) -> int:
@@ -116,6 +126,6 @@ class StreamSchedule:
         <sim_bridge.autopilot.Autopilot.stagger>`)."""
         offsets = {"ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": 2.0 * spacing}
         for name in self._intervals:
-            self._next_due[name] = t_first + offsets.get(name, 3.0 * spacing)
+            self._next_due[name] = self._origin[name] = t_first + offsets.get(name, 3.0 * spacing)
         self.next_any = t_first
         self.next_urgent = t_first
