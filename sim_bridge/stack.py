@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge.errors import SimBridgeError
+from twinlift import aio as twinlift_aio
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
 
@@ -523,7 +524,7 @@ def run(args: argparse.Namespace) -> int:
         live = stack.enter_context(foxglove_server(args.foxglove, "groundstation sim"))
         for name in controllers:
             try:
-                result = asyncio.run(
+                result = twinlift_aio.run(
                     fly_emulated(
                         mission,
                         name,

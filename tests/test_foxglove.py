@@ -256,9 +256,17 @@ def test_a_recorded_flight_is_served_again(flight_log):
     assert scene.SCENE_TOPIC in flight.channels and "/control/output" in flight.channels
     with FoxgloveServer(port=0) as server:
         sleeps: list[float] = []
-        sent = serve_log(flight, server, speed=1000.0, loops=2, sleep=sleeps.append)
+        now = [0.0]
+
+        def sleep(s: float) -> None:  # a fake clock: sleeping advances it
+            sleeps.append(s)
+            now[0] += s
+
+        sent = serve_log(flight, server, speed=1000.0, loops=2, sleep=sleep, clock=lambda: now[0])
         assert sent == 2 * len(flight.messages) and server.published == sent
-        assert sum(sleeps) < 1.0  # 3 s of flight at 1000 x
+        # 3 s of flight at 1000 x, twice: 3 ms of paced waits each time
+        span_s = (flight.messages[-1][0] - flight.messages[0][0]) * 1e-9
+        assert sum(sleeps) == pytest.approx(2 * span_s / 1000.0)
 
 
 def test_an_old_log_gets_its_scene_derived_when_served(tmp_path):

@@ -96,7 +96,7 @@ class FakeVehicle:
     def attitude(self) -> AttitudeSample:
         return AttitudeSample(LEVEL, time.monotonic())
 
-    def send_attitude_target(self, q, thrust) -> float:
+    def send_attitude_target(self, q, thrust, stamp_s=0.0) -> float:
         self.sent.append((np.asarray(q), thrust))
         return time.monotonic()
 
@@ -473,6 +473,7 @@ def test_log_pump_survives_a_bad_message_and_stamps_receive_times():
         "log_errors": {"/b": 1},
         "log_last_error": pump.last_error,
         "log_dropped": 0,
+        "log_writer_error": None,
     }
 
 

@@ -27,6 +27,7 @@ from groundstation.flight.runner import FlightResult, MissionRunner
 from groundstation.flightlog.live import DEFAULT_PORT, FoxgloveServer
 from groundstation.flightlog.sink import LiveTap
 from groundstation.missions import Mission
+from twinlift import aio as twinlift_aio
 
 if TYPE_CHECKING:
     from groundstation.core.metrics import FlightMetrics, TableOne
@@ -351,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
         print(problem, file=sys.stderr)
         return 2
     with foxglove_server(args.foxglove, "groundstation fly") as live:
-        result = asyncio.run(
+        result = twinlift_aio.run(
             fly(
                 mission,
                 args.controller,

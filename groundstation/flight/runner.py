@@ -1,8 +1,10 @@
 """The mission runner: one flight, wired together from its parts.
 
 :class:`MissionRunner` opens the flight log (a
-:class:`~groundstation.flightlog.recorder.FlightRecorder` behind the
-:class:`~groundstation.flightlog.sink.LogSink` seam), the truth
+:class:`~groundstation.flightlog.recorder.FlightRecorder` in a process of its own,
+:class:`~groundstation.flightlog.recorder_process.RecorderProcess`, behind the
+:class:`~groundstation.flightlog.sink.LogSink` seam; a dead writer is ``policy.log_lost``),
+the truth
 channel (:mod:`~groundstation.flight.truth`) and the links to both vehicles and
 the swing sensor, then hands them to the parts that fly:
 
@@ -52,7 +54,7 @@ from groundstation.flight.preflight import (
     PreflightSwing,
     PreflightVehicle,
 )
-from groundstation.flight.realtime import realtime_priority, short_gil_switch
+from groundstation.flight.realtime import realtime_priority
 from groundstation.flight.sequencer import FlightVehicle, PhaseSequencer, StopFlight
 from groundstation.flight.transport import ReferencePlanner, TransportPlan
 from groundstation.flight.truth import listen_for_truth, truth_message
@@ -60,6 +62,7 @@ from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.flight.view import LiveView, ViewSnapshot, snapshot
 from groundstation.flightlog import schema as logschema
 from groundstation.flightlog.recorder import FlightRecorder
+from groundstation.flightlog.recorder_process import RecorderProcess
 from groundstation.flightlog.sink import LiveTap, LogSink, NullSink
 from groundstation.missions import Mission
 
@@ -297,14 +300,23 @@ class MissionRunner:
             yield NullSink()
             return
         links = dataclasses.asdict(self.config.links)
-        with FlightRecorder.for_mission(
-            self.mission,
-            self.controller_name,
-            log_dir=self.log_dir,
-            extra_metadata={"links": json.dumps(links), "reference": self.transport.kind_name},
-            live=self.live,
-        ) as rec:
-            yield rec
+        meta = {"links": json.dumps(links), "reference": self.transport.kind_name}
+        if self.live is not None:
+            # The live Foxglove server is fed by the writer: it stays in this process, its
+            # writer thread here (the loop pays for it; measured in bench_gs_loop).
+            with FlightRecorder.for_mission(
+                self.mission,
+                self.controller_name,
+                log_dir=self.log_dir,
+                extra_metadata=meta,
+                live=self.live,
+            ) as rec:
+                yield rec
+            return
+        with RecorderProcess.for_mission(
+            self.mission, self.controller_name, log_dir=self.log_dir, extra_metadata=meta
+        ) as proc:
+            yield proc
 
     def _make_loop(
         self, vehicles: Sequence[RunnerVehicle], swing: RunnerSwing, log: LogPump
@@ -323,6 +335,8 @@ class MissionRunner:
                 rate_hz=m.control.rate_hz,
                 record=log.record,
                 controller_name=self.controller_name,
+                lock=m.control.lock,
+                predict=m.control.predict,
             )
             return self.loop
 
@@ -337,9 +351,8 @@ class MissionRunner:
         with (
             self._flight_log() as sink,
             realtime_priority(self.config.flight.realtime_priority) as rt_note,
-            short_gil_switch(),
         ):
-            log_path = sink.path if isinstance(sink, FlightRecorder) else None
+            log_path: Path | None = getattr(sink, "path", None)
             self.log = log = LogPump(sink, phase=lambda: self.state.phase)
             if rt_note:
                 kind = EventKind.INFO if "SCHED_FIFO" in rt_note else EventKind.WARNING
@@ -393,7 +406,9 @@ class MissionRunner:
             self.state,
             self._make_loop(vehicles, swing, log),
             transport=self.transport,
-            watch=VehicleWatch(config.policy, tripped=monitor.tripped, link=monitor.decision),
+            watch=VehicleWatch(
+                config.policy, tripped=monitor.tripped, link=self._link_or_log(monitor, log)
+            ),
             planner=planner,
         )
         pre = self.preflight = Preflight(
@@ -471,6 +486,23 @@ class MissionRunner:
         )
         monitor.start()
         return monitor
+
+    def _link_or_log(
+        self, monitor: LinkMonitor, log: LogPump
+    ) -> Callable[[float], tuple[PolicyAction, str] | None]:
+        """The link monitor's verdict, else ``policy.log_lost`` once the log's writer stopped."""
+        policy = self.config.policy.log_lost
+
+        def verdict(now: float) -> tuple[PolicyAction, str] | None:
+            link = monitor.decision(now)
+            if link is not None and link[0] is not PolicyAction.CONTINUE:
+                return link
+            error = log.sink.error
+            if error is not None and policy is not PolicyAction.CONTINUE:
+                return policy, f"flight log lost ({error})"
+            return link
+
+        return verdict
 
     @staticmethod
     def _health(log: LogPump, swing: RunnerSwing) -> dict[str, Any]:

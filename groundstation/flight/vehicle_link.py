@@ -90,10 +90,15 @@ class StateSample:
 
 @dataclass(frozen=True)
 class AttitudeSample:
-    """Attitude (FLU body -> ENU, ``(w, x, y, z)``) with its receive time."""
+    """Attitude (FLU body -> ENU, ``(w, x, y, z)``) with its receive time.
+
+    ``t_source_s``: the autopilot's own time of the sample (ATTITUDE_QUATERNION
+    ``time_boot_ms``, s; 0 when unknown).
+    """
 
     q_enu_flu: Vec
     t_mono: float
+    t_source_s: float = 0.0
 
 
 class LandedState(StrEnum):
@@ -154,25 +159,26 @@ def wire_attitude(q_enu_flu: ArrayLike) -> Vec:
     return q_enu_flu_to_ned_frd(q_enu_flu)
 
 
-def _setpoint_json(target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float) -> str:
-    return json.dumps(
-        {
-            "time_boot_ms": 0,
-            "target_system": target_system,
-            "target_component": 1,
-            "type_mask": _TYPE_MASK_ATTITUDE_THRUST,
-            "q": [
-                float(q_ned_frd[0]),
-                float(q_ned_frd[1]),
-                float(q_ned_frd[2]),
-                float(q_ned_frd[3]),
-            ],
-            "body_roll_rate": 0.0,
-            "body_pitch_rate": 0.0,
-            "body_yaw_rate": 0.0,
-            "thrust": float(thrust),
-            "thrust_body": [0.0, 0.0, 0.0],
-        }
+#: SET_ATTITUDE_TARGET's fields as libmav's JSON, written by a format string: json.dumps of the
+#: dict cost ~90 us more CPU per setpoint (bench/bench_send_path.py).
+_SETPOINT_JSON = (
+    '{{"time_boot_ms":{},"target_system":{},"target_component":1,"type_mask":7,'
+    '"q":[{!r},{!r},{!r},{!r}],"body_roll_rate":0.0,"body_pitch_rate":0.0,'
+    '"body_yaw_rate":0.0,"thrust":{!r},"thrust_body":[0.0,0.0,0.0]}}'
+)  # type_mask 7 = _TYPE_MASK_ATTITUDE_THRUST
+
+
+def _setpoint_json(
+    target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float, stamp_ms: int = 0
+) -> str:
+    return _SETPOINT_JSON.format(
+        int(stamp_ms),
+        int(target_system),
+        float(q_ned_frd[0]),
+        float(q_ned_frd[1]),
+        float(q_ned_frd[2]),
+        float(q_ned_frd[3]),
+        float(thrust),
     )
 
 
@@ -215,6 +221,8 @@ class VehicleLink:
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
         self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
+        #: Called (on MAVSDK's thread) after each position sample: wakes a locked tick.
+        self.on_sample: Callable[[], None] | None = None
         self.plausibility = plausibility or TelemetryPlausibility()
         #: Samples physics does not allow (a forged or broken source), newest last.
         self.implausible: collections.deque[Implausible] = collections.deque(maxlen=64)
@@ -260,11 +268,18 @@ class VehicleLink:
         self._state = sample
         self.state_history.append(sample)
         self.arrivals.append(sample.t_mono)
+        hook = self.on_sample
+        if hook is not None:
+            hook()
 
     def _on_att(self, q: Any, _ud: Any = None) -> None:
         if not all(math.isfinite(c) for c in (q.w, q.x, q.y, q.z)):
             return  # MAVSDK's "not yet received" quaternion is all NaN
-        sample = AttitudeSample(q_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)), time.monotonic())
+        sample = AttitudeSample(
+            q_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)),
+            time.monotonic(),
+            getattr(q, "timestamp_us", 0) * 1e-6,
+        )
         self._attitude = sample
         self.attitude_history.append(sample)
 
@@ -333,7 +348,9 @@ class VehicleLink:
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def send_attitude_target(self, q_enu_flu: Sequence[float] | Vec, thrust: float) -> float:
+    def send_attitude_target(
+        self, q_enu_flu: Sequence[float] | Vec, thrust: float, stamp_s: float = 0.0
+    ) -> float:
         """Send one SET_ATTITUDE_TARGET now; return the monotonic time it left.
 
         Parameters
@@ -342,6 +359,10 @@ class VehicleLink:
             Attitude setpoint, FLU body -> ENU, ``(w, x, y, z)``; sent in NED/FRD.
         thrust
             Normalised collective thrust, 0..1.
+        stamp_s
+            The autopilot's time of the state the setpoint was computed from
+            (:attr:`AttitudeSample.t_source_s`), sent as ``time_boot_ms`` (PX4 ignores it;
+            the emulator measures the end-to-end loop delay by it).
 
         Raises
         ------
@@ -361,7 +382,9 @@ class VehicleLink:
             0,
             self.system_id,
             1,
-            _setpoint_json(self.system_id, q_ned_frd, thrust),
+            _setpoint_json(
+                self.system_id, q_ned_frd, thrust, int(round(stamp_s * 1e3)) & 0xFFFFFFFF
+            ),
         )
         try:
             self._direct.send_message(msg)

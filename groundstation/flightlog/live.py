@@ -175,9 +175,11 @@ def serve_log(
     loops: int | None = None,
     stop: Callable[[], bool] = lambda: False,
     sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
 ) -> int:
     """Play ``flight`` to ``server`` at ``speed`` x its pace, ``loops`` times (None: until
-    ``stop()``); returns the number of messages published."""
+    ``stop()``); returns the number of messages published. ``sleep`` and ``clock`` pace it
+    (tests give a fake pair)."""
     for topic, (name, encoding, data, message_encoding) in flight.channels.items():
         server.advertise(topic, name, encoding, data, message_encoding)
     sent = 0
@@ -187,12 +189,12 @@ def serve_log(
             sleep(0.1)
             continue
         t_first = flight.messages[0][0]
-        start = time.monotonic()
+        start = clock()
         for t, topic, data in flight.messages:
             if stop():
                 return sent
             due = start + (t - t_first) * 1e-9 / speed
-            wait = due - time.monotonic()
+            wait = due - clock()
             if wait > 0:
                 sleep(wait)
             server.publish(topic, t, data)
