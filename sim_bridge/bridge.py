@@ -221,6 +221,7 @@ class Bridge:
                     armed=not self.on_ground,
                     rng=np.random.default_rng(int(seeds[i])),
                     link_counters=link.counters,
+                    frame=vcfg.frame,
                 )
             except ParamError as e:
                 raise EmulatorConfigError("emulator.params", str(e)) from e

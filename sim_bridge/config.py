@@ -14,6 +14,10 @@ All defaults spelled out::
     gcs_port = 14540               # 14541
     bind_host = "127.0.0.1"        # where it listens; 0 = any free port
     bind_port = 0
+    local_origin = [0.35, -0.25, 0.0]   # [-0.4, 0.3, 0.0]: where the vehicle's own local
+    local_yaw_deg = 23.0           # -41.0  frame (VIO) sits in the world, as on real vehicles;
+                                   # LOCAL_POSITION_NED, ODOMETRY, attitudes and setpoints are
+                                   # in it. `groundstation sim` writes the matching [frames].
 
     [emulator.telemetry]           # Hz; 0 switches a stream off
     heartbeat_hz = 1.0
@@ -64,6 +68,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from groundstation.core.local_frame import LocalFrame
 from sim_bridge.errors import EmulatorConfigError
 from twinlift.px4 import OffboardLossAction
 from twinlift.tables import Table
@@ -77,7 +82,15 @@ __all__ = [
     "TruthConfig",
     "FailsafeConfig",
     "OFFBOARD_LOSS_ACTIONS",
+    "DEFAULT_LOCAL_FRAMES",
 ]
+
+#: Each emulated vehicle's local frame by default: distinct, as two VIO cameras switched on
+#: in different places would make them (every emulated flight exercises ``[frames]``).
+DEFAULT_LOCAL_FRAMES = (
+    LocalFrame((0.35, -0.25, 0.0), 23.0),
+    LocalFrame((-0.4, 0.3, 0.0), -41.0),
+)
 
 #: ``offboard_loss_action`` -> PX4 ``COM_OBL_RC_ACT``: the actions the emulator flies.
 OFFBOARD_LOSS_ACTIONS = {
@@ -108,11 +121,24 @@ class VehicleLinkConfig:
     gcs_port: int = 14540
     bind_host: str = "127.0.0.1"
     bind_port: int = 0
+    #: Where the vehicle's local frame sits in the world (ENU, m) and its yaw (deg).
+    local_origin: Vec3 = (0.0, 0.0, 0.0)
+    local_yaw_deg: float = 0.0
+
+    @property
+    def frame(self) -> LocalFrame:
+        """The vehicle's local frame in the world."""
+        return LocalFrame(self.local_origin, self.local_yaw_deg)
 
     @classmethod
     def read(cls, t: Table, index: int) -> VehicleLinkConfig:
         """Vehicle ``index``'s link (sysid ``index + 1``, PX4 SITL's port by default)."""
+        default = DEFAULT_LOCAL_FRAMES[index]
         out = cls(
+            local_origin=_vec3(t, "local_origin", default.origin),
+            local_yaw_deg=t.number(
+                "local_yaw_deg", default.yaw_deg, lo=-360.0, hi=360.0, hint=" deg"
+            ),
             sysid=t.integer("sysid", index + 1, lo=1, hi=254),
             gcs_host=t.host("gcs_host", cls.gcs_host),
             gcs_port=t.integer("gcs_port", 14540 + index, lo=1, hi=65535),
@@ -258,9 +284,14 @@ class FailsafeConfig:
 
 
 def _default_vehicles() -> tuple[VehicleLinkConfig, VehicleLinkConfig]:
+    f1, f2 = DEFAULT_LOCAL_FRAMES
     return (
-        VehicleLinkConfig(sysid=1, gcs_port=14540),
-        VehicleLinkConfig(sysid=2, gcs_port=14541),
+        VehicleLinkConfig(
+            sysid=1, gcs_port=14540, local_origin=f1.origin, local_yaw_deg=f1.yaw_deg
+        ),
+        VehicleLinkConfig(
+            sysid=2, gcs_port=14541, local_origin=f2.origin, local_yaw_deg=f2.yaw_deg
+        ),
     )
 
 

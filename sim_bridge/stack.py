@@ -39,6 +39,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from groundstation.core.local_frame import LocalFrame
+from sim_bridge.config import EmulatorConfig
 from sim_bridge.errors import SimBridgeError
 from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
 from twinlift.tables import dump_toml
@@ -185,6 +187,10 @@ class EmulatedStack:
             },
         )
         raw.setdefault("mission", {})["name"] = self.mission.name
+        if "frames" not in raw:
+            # The ground station must know each emulated vehicle's local frame: what
+            # `groundstation align` would measure (a mission's own [frames] is kept).
+            raw["frames"] = {"vehicles": [f.as_table() for f in emulated_frames(raw)]}
         self.mission_path = self.workdir / f"{self.mission.name}.toml"
         self.mission_path.write_text(dump_toml(raw))
         emu = self._spawn(
@@ -312,6 +318,12 @@ class EmulatedStack:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def emulated_frames(raw: Mapping[str, Any]) -> tuple[LocalFrame, LocalFrame]:
+    """The local frames of the emulated vehicles of a parsed mission (``[emulator]``)."""
+    cfg = EmulatorConfig.from_dict(raw.get("emulator"))
+    return cfg.vehicles[0].frame, cfg.vehicles[1].frame
 
 
 def _have_module(name: str) -> bool:

@@ -75,6 +75,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from groundstation.errors import GroundStationError
 from twinlift.errors import ConfigError
 from twinlift.tables import Table
@@ -534,16 +535,18 @@ class FlightSettings:
 
 @dataclass(frozen=True)
 class FlightConfig:
-    """All four flight tables of one mission."""
+    """All flight tables of one mission (``[links] [limits] [policy] [flight] [frames]``)."""
 
     links: LinksConfig = field(default_factory=LinksConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     flight: FlightSettings = field(default_factory=FlightSettings)
+    #: Each vehicle's local frame in the world (``[frames]``, :mod:`.frames_config`).
+    frames: tuple[LocalFrame, LocalFrame] = (IDENTITY, IDENTITY)
 
     @classmethod
     def from_raw(cls, raw: Mapping[str, Any], source: str | None = None) -> FlightConfig:
-        """Validate the four tables of a parsed mission (``Mission.raw``; ``source`` for messages).
+        """Validate the flight tables of a parsed mission (``Mission.raw``, ``source``).
 
         Also checked against the mission's other tables: ``limits.max_tilt_deg``
         must exceed the setpoint clamp (``[setpoint] max_tilt_deg``) by
@@ -560,6 +563,8 @@ class FlightConfig:
                 f"{clamp:g} by at least {TILT_MARGIN_DEG:g} deg",
                 source,
             )
+        from groundstation.flight.frames_config import read_frames
+
         emulator = raw.get("emulator")
         origin = emulator.get("origin_alt_m") if isinstance(emulator, Mapping) else None
         if isinstance(origin, bool) or not isinstance(origin, int | float):
@@ -572,4 +577,5 @@ class FlightConfig:
                 _table(raw.get("flight"), "flight", source),
                 None if origin is None else float(origin),
             ),
+            frames=read_frames(raw, source),
         )

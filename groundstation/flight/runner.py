@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from groundstation.core.controllers import make_controller
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, LimitsConfig, LinksConfig, PolicyAction
 from groundstation.flight.errors import FlightError, PreflightError
@@ -110,6 +111,7 @@ async def open_links(
     *,
     limits: LimitsConfig | None = None,
     on_routers: Callable[[GroundRouters], None] | None = None,
+    frames: Sequence[LocalFrame] = (IDENTITY, IDENTITY),
 ) -> AsyncIterator[FlightLinks]:
     """The ground routers (``links.ground_routers``), MAVSDK to both vehicles, MQTT to the sensor.
 
@@ -137,6 +139,7 @@ async def open_links(
                 should_stop=should_stop,
                 max_speed_mps=limits.max_speed_mps,
                 max_accel_mps2=limits.max_accel_mps2,
+                frames=frames,
             )
         )
         swing = await stack.enter_async_context(
@@ -223,6 +226,7 @@ class MissionRunner:
                 lambda: self.state.stop_requested,
                 limits=self.config.limits,
                 on_routers=self._routers_up,
+                frames=self.config.frames,
             )
         )
         #: The ground routers (once up; None without them or with fake links).

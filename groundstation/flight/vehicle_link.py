@@ -1,9 +1,11 @@
 """MAVSDK 4 adapter: both vehicles through one ``Mavsdk`` instance.
 
 This is the ground station's only MAVLink boundary. Telemetry arrives in
-NED/FRD and leaves this module in ENU/FLU (``groundstation.core.frames``);
-setpoints arrive in ENU/FLU (from ``groundstation.core.setpoint``) and leave as
-one SET_ATTITUDE_TARGET per call, in NED/FRD (:func:`wire_attitude`). Flight
+NED/FRD in each vehicle's own local frame and leaves this module in ENU/FLU in the
+shared world frame (``groundstation.core.frames``, then the vehicle's
+:class:`~groundstation.core.local_frame.LocalFrame` from the mission's ``[frames]``);
+setpoints arrive in ENU/FLU world (from ``groundstation.core.setpoint``) and leave as
+one SET_ATTITUDE_TARGET per call, in the vehicle's local NED/FRD (:func:`wire_attitude`). Flight
 modes are :class:`twinlift.px4.FlightMode` (MAVSDK reports them by the same
 names), commanded through PX4's one mode encoding in :mod:`twinlift.px4`.
 
@@ -36,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.frames import ned_to_enu, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from groundstation.errors import GroundStationError
 from groundstation.flight.plausibility import Implausible, TelemetryPlausibility
 from groundstation.flight.vehicle_messages import VehicleMessages
@@ -53,6 +56,8 @@ __all__ = [
     "VehicleLink",
     "VehicleLinks",
     "wire_attitude",
+    "telemetry_to_world",
+    "attitude_to_world",
 ]
 
 Vec = NDArray[np.float64]
@@ -149,9 +154,25 @@ class StatusEvent:
     value: bool | str
 
 
-def wire_attitude(q_enu_flu: ArrayLike) -> Vec:
-    """An attitude setpoint as it goes out over MAVLink: FRD body -> NED, ``(w, x, y, z)``."""
-    return q_enu_flu_to_ned_frd(q_enu_flu)
+def wire_attitude(q_enu_flu: ArrayLike, frame: LocalFrame = IDENTITY) -> Vec:
+    """An attitude setpoint (world ENU/FLU) as it goes out over MAVLink to a vehicle whose
+    local frame is ``frame``: FRD body -> local NED, ``(w, x, y, z)``."""
+    return q_enu_flu_to_ned_frd(frame.attitude_to_local(q_enu_flu))
+
+
+def telemetry_to_world(
+    frame: LocalFrame, position_ned: ArrayLike, velocity_ned: ArrayLike
+) -> tuple[Vec, Vec]:
+    """A vehicle's local NED position and velocity in the world frame (ENU)."""
+    return (
+        frame.position_to_world(ned_to_enu(position_ned)),
+        frame.vector_to_world(ned_to_enu(velocity_ned)),
+    )
+
+
+def attitude_to_world(frame: LocalFrame, q_ned_frd: ArrayLike) -> Vec:
+    """A vehicle's attitude (FRD -> local NED) as FLU -> world ENU."""
+    return frame.attitude_to_world(q_ned_frd_to_enu_flu(q_ned_frd))
 
 
 def _setpoint_json(target_system: int, q_ned_frd: Sequence[float] | Vec, thrust: float) -> str:
@@ -196,6 +217,7 @@ class VehicleLink:
         *,
         history: int = 4096,
         plausibility: TelemetryPlausibility | None = None,
+        frame: LocalFrame = IDENTITY,
     ) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.param import Param
@@ -203,6 +225,8 @@ class VehicleLink:
 
         self.index = index
         self.url = url
+        #: Where this vehicle's local frame sits in the world (the mission's ``[frames]``).
+        self.frame = frame
         self._system = system
         self.system_id: int = system.get_system_id()
         self.status = VehicleStatus(connected=True)
@@ -249,11 +273,10 @@ class VehicleLink:
 
     def _on_pv(self, pv: Any, _ud: Any = None) -> None:
         p, v = pv.position, pv.velocity
-        sample = StateSample(
-            position=ned_to_enu((p.north_m, p.east_m, p.down_m)),
-            velocity=ned_to_enu((v.north_m_s, v.east_m_s, v.down_m_s)),
-            t_mono=time.monotonic(),
+        position, velocity = telemetry_to_world(
+            self.frame, (p.north_m, p.east_m, p.down_m), (v.north_m_s, v.east_m_s, v.down_m_s)
         )
+        sample = StateSample(position=position, velocity=velocity, t_mono=time.monotonic())
         why = self.plausibility.check(sample.t_mono, sample.position, sample.velocity)
         if why is not None:
             self.implausible.append(Implausible(sample.t_mono, why))
@@ -264,7 +287,9 @@ class VehicleLink:
     def _on_att(self, q: Any, _ud: Any = None) -> None:
         if not all(math.isfinite(c) for c in (q.w, q.x, q.y, q.z)):
             return  # MAVSDK's "not yet received" quaternion is all NaN
-        sample = AttitudeSample(q_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)), time.monotonic())
+        sample = AttitudeSample(
+            attitude_to_world(self.frame, (q.w, q.x, q.y, q.z)), time.monotonic()
+        )
         self._attitude = sample
         self.attitude_history.append(sample)
 
@@ -354,7 +379,7 @@ class VehicleLink:
             raise VehicleLinkError(f"vehicle {self.index + 1}: thrust {thrust!r} outside 0..1")
         if len(q_enu_flu) != 4 or not all(math.isfinite(c) for c in q_enu_flu):
             raise VehicleLinkError(f"vehicle {self.index + 1}: bad quaternion {q_enu_flu!r}")
-        q_ned_frd = wire_attitude(q_enu_flu)
+        q_ned_frd = wire_attitude(q_enu_flu, self.frame)
         msg = MavlinkMessage(
             "SET_ATTITUDE_TARGET",
             0,
@@ -515,7 +540,9 @@ class VehicleLinks:
         should_stop: Callable[[], str | None] | None = None,
         max_speed_mps: float = 10.0,
         max_accel_mps2: float = 40.0,
+        frames: Sequence[LocalFrame] = (IDENTITY, IDENTITY),
     ) -> None:
+        self.frames = list(frames)
         self.should_stop = should_stop
         self.max_speed_mps = max_speed_mps
         self.max_accel_mps2 = max_accel_mps2
@@ -554,6 +581,7 @@ class VehicleLinks:
                         self.max_accel_mps2,
                         period_s=1.0 / self.telemetry_rate_hz,
                     ),
+                    frame=self.frames[i],
                 )
                 for i, (url, sid) in enumerate(zip(self.urls, self.system_ids, strict=True))
             ]

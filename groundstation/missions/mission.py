@@ -10,7 +10,7 @@ The tables of the control core, ``[mission] [system] [start] [target] [control]
 [setpoint] [reference]``, are read here (``[reference]``: :mod:`.reference`). Tables
 owned by other parts of TwinLift are kept raw in ``Mission.raw`` and validated by their
 owners: ``[links] [limits] [policy]
-[flight]`` by the flight app, ``[world] [sensors] [emulator]`` by the emulator,
+[flight] [frames]`` by the flight app, ``[world] [sensors] [emulator]`` by the emulator,
 ``[swing_sensor]`` by the swing sensor, ``[router]`` by the onboard router.
 
 ``groundstation missions`` lists the built-ins; ``groundstation missions NAME``
@@ -62,6 +62,7 @@ FOREIGN_TABLES = (
     "limits",
     "policy",
     "flight",
+    "frames",
 )
 KNOWN_TABLES = ("mission", "system", "start", "target", "control", "setpoint", "reference")
 

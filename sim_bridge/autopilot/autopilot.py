@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from sim_bridge.autopilot.commands import CommandHandler
 from sim_bridge.autopilot.counters import AutopilotCounters
 from sim_bridge.autopilot.flight import OwnFlight
@@ -93,6 +94,9 @@ class Autopilot:
         The world's full collective thrust, to read its thrust (N) as a command.
     link_counters
         The link's counters, reported in SYS_STATUS (zeros without).
+    frame
+        The vehicle's own local frame in the world: telemetry is reported in it and
+        attitude setpoints are read in it (the physics stays in the world frame).
 
     Raises
     ------
@@ -113,8 +117,11 @@ class Autopilot:
         armed: bool,
         max_thrust_n: float,
         link_counters: LinkCounters | None = None,
+        frame: LocalFrame = IDENTITY,
     ) -> None:
         self.index = index
+        #: The vehicle's own local frame: what it reports in, and reads setpoints in.
+        self.frame = frame
         self.mav = mav
         self.sysid: int = mav.srcSystem
         self.world = world
@@ -126,7 +133,7 @@ class Autopilot:
         t = world.t
         self._nav = Navigation(vio, state)
         self._vio = vio
-        self._writer = MessageWriter(mav, self.sysid, origin, vio.config)
+        self._writer = MessageWriter(mav, self.sysid, origin, vio.config, frame)
         self._schedule = StreamSchedule(telemetry)
         setter: InnerLoopSetter | None = getattr(world, "set_inner_loop_gain", None)
         gains = GainBinding(index, params, PositionGains(), setter)
@@ -138,7 +145,7 @@ class Autopilot:
         self._failsafe = OffboardLossFailsafe(
             stream, self._modes, params, self._writer, self.counters
         )
-        self._offboard = OffboardInput(stream, self._modes, self._flight, self.counters)
+        self._offboard = OffboardInput(stream, self._modes, self._flight, self.counters, frame)
         self._param_protocol = ParamProtocol(params, self._writer, self.counters, gains.check)
         self._commands = CommandHandler(
             self._modes,
@@ -198,6 +205,7 @@ class Autopilot:
         armed: bool,
         rng: np.random.Generator,
         link_counters: LinkCounters | None = None,
+        frame: LocalFrame = IDENTITY,
     ) -> Autopilot:
         """The autopilot of vehicle ``index`` of ``world``: parameters describing that vehicle.
 
@@ -226,6 +234,7 @@ class Autopilot:
             armed=armed,
             max_thrust_n=vehicle.max_thrust,
             link_counters=link_counters,
+            frame=frame,
         )
 
     # ------------------------------------------------------------------ state

@@ -20,6 +20,7 @@ from groundstation.core.frames import (
     quat_to_rotation,
     yaw_enu_to_ned,
 )
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from sim_bridge.autopilot.counters import AutopilotCounters
 from sim_bridge.config import VioConfig
 from sim_bridge.link import LinkCounters
@@ -87,12 +88,22 @@ class MessageWriter:
         ``(lat_deg, lon_deg, alt_m)`` of the local origin (ENU 0).
     vio
         The estimate's noise model (ODOMETRY's covariances).
+    frame
+        The vehicle's own local frame in the world (the local messages are in it;
+        GLOBAL_POSITION_INT's latitude and longitude stay the world's).
     """
 
     def __init__(
-        self, mav: Any, sysid: int, origin: tuple[float, float, float], vio: VioConfig
+        self,
+        mav: Any,
+        sysid: int,
+        origin: tuple[float, float, float],
+        vio: VioConfig,
+        frame: LocalFrame = IDENTITY,
     ) -> None:
         self.mav = mav
+        #: The vehicle's local frame: positions, velocities and attitudes are sent in it.
+        self.frame = frame
         self.sysid = sysid
         self.origin = origin
         # Upper triangles (21 values) of the 6x6 covariances; the diagonal is what the
@@ -188,28 +199,37 @@ class MessageWriter:
 
     def attitude_quaternion(self, t: float, state: VehicleState) -> None:
         """ATTITUDE_QUATERNION (NED/FRD) of the vehicle's state at sim time ``t``."""
-        q, w = q_enu_flu_to_ned_frd(state.attitude), flu_to_frd(state.body_rates)
+        q, w = self._q(state), flu_to_frd(state.body_rates)
         self.mav.attitude_quaternion_send(
             _ms(t), q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
         )
 
     def attitude(self, t: float, state: VehicleState) -> None:
         """ATTITUDE (Euler angles NED/FRD) of the vehicle's state at sim time ``t``."""
-        q, w = q_enu_flu_to_ned_frd(state.attitude), flu_to_frd(state.body_rates)
+        q, w = self._q(state), flu_to_frd(state.body_rates)
         roll, pitch, yaw = euler_from_quat_ned(q)
         self.mav.attitude_send(_ms(t), roll, pitch, yaw, w[0], w[1], w[2])
 
+    def _q(self, state: VehicleState) -> Vec:
+        """The attitude FRD -> local NED of a world-frame state."""
+        return q_enu_flu_to_ned_frd(self.frame.attitude_to_local(state.attitude))
+
+    def _local(self, position: Vec, velocity: Vec) -> tuple[Vec, Vec]:
+        """A world ENU position and velocity as local NED."""
+        f = self.frame
+        return enu_to_ned(f.position_to_local(position)), enu_to_ned(f.vector_to_local(velocity))
+
     def local_position(self, t: float, position: Vec, velocity: Vec) -> None:
-        """LOCAL_POSITION_NED of an ENU estimate."""
-        p, v = enu_to_ned(position), enu_to_ned(velocity)
+        """LOCAL_POSITION_NED of an ENU (world) estimate, in the vehicle's local frame."""
+        p, v = self._local(position, velocity)
         self.mav.local_position_ned_send(_ms(t), p[0], p[1], p[2], v[0], v[1], v[2])
 
     def odometry(self, t: float, position: Vec, velocity: Vec, state: VehicleState) -> None:
         """ODOMETRY (frame LOCAL_NED, child BODY_FRD, estimator VIO) of an ENU estimate."""
-        q, w = q_enu_flu_to_ned_frd(state.attitude), flu_to_frd(state.body_rates)
-        p = enu_to_ned(position)
+        q, w = self._q(state), flu_to_frd(state.body_rates)
+        p, v_local = self._local(position, velocity)
         # Velocity in the child (body FRD) frame, as the message defines it.
-        v_body = quat_to_rotation(q).T @ enu_to_ned(velocity)
+        v_body = quat_to_rotation(q).T @ v_local
         pose_cov, vel_cov = self._odometry_covariance
         self.mav.odometry_send(
             _us(t),
@@ -260,7 +280,7 @@ class MessageWriter:
     def home_position(self, t: float, home: Vec) -> None:
         """HOME_POSITION of the ENU point ``home``."""
         lat, lon, alt = self._geodetic(home)
-        p = enu_to_ned(home)
+        p = enu_to_ned(self.frame.position_to_local(home))
         self.mav.home_position_send(
             lat, lon, alt, p[0], p[1], p[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _us(t)
         )

@@ -13,6 +13,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from sim_bridge.autopilot.counters import AutopilotCounters
 from sim_bridge.autopilot.flight import OwnFlight
 from sim_bridge.autopilot.messages import MessageWriter
@@ -45,7 +46,9 @@ class OffboardInput:
         modes: ModeMachine,
         flight: OwnFlight,
         counters: AutopilotCounters,
+        frame: LocalFrame = IDENTITY,
     ) -> None:
+        self._frame = frame
         self._stream = stream
         self._modes = modes
         self._flight = flight
@@ -66,9 +69,11 @@ class OffboardInput:
         else:
             c.setpoints_accepted += 1
         assert check.q_enu_flu is not None and check.thrust is not None
-        self._stream.push(t, check.q_enu_flu, check.thrust)
+        # The setpoint is in the vehicle's local frame; the physics flies the world's.
+        q_world = self._frame.attitude_to_world(check.q_enu_flu)
+        self._stream.push(t, q_world, check.thrust)
         if self._modes.armed and self._modes.mode == FlightMode.OFFBOARD:
-            self._flight.set_command(check.q_enu_flu, check.thrust)
+            self._flight.set_command(q_world, check.thrust)
             return True
         return False
 
@@ -97,7 +102,9 @@ class OffboardLossFailsafe:
         params: ParamTable,
         writer: MessageWriter,
         counters: AutopilotCounters,
+        frame: LocalFrame = IDENTITY,
     ) -> None:
+        self._frame = frame
         self._stream = stream
         self._modes = modes
         self._params = params
