@@ -1,4 +1,4 @@
-"""One world frame from two local frames: the transform, its one boundary, the mission's [frames]."""
+"""One world frame from two local frames: the transform, its boundary, the [frames] table."""
 
 from __future__ import annotations
 

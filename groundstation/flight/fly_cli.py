@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, FlightConfigError
-from groundstation.flight.phases import Phase
+from groundstation.flight.phases import Outcome, Phase
 from groundstation.flight.runner import FlightResult, MissionRunner
 from groundstation.missions import Mission
 
@@ -59,11 +59,18 @@ async def fly(
     view: bool = True,
     config: FlightConfig | None = None,
     install_signals: bool = True,
+    preflight_only: bool = False,
 ) -> FlightResult:
     """Fly ``mission`` with ``controller`` (``reference``: the transport's kind, else the
     mission's); Ctrl-C and SIGTERM end the flight safely."""
     runner = MissionRunner(
-        mission, controller, reference=reference, config=config, log_dir=log_dir, view=view
+        mission,
+        controller,
+        reference=reference,
+        config=config,
+        log_dir=log_dir,
+        view=view,
+        preflight_only=preflight_only,
     )
     loop = asyncio.get_running_loop()
     installed = []
@@ -170,6 +177,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the vehicles' routers must run --insecure too)",
     )
     add_realtime_argument(parser)
+    parser.add_argument(
+        "--preflight-only",
+        action="store_true",
+        help="run every preflight check against the vehicles, print the checklist with the "
+        "measured values, and stop: never arms",
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,6 +223,7 @@ def result_doc(result: FlightResult, figures: FlightFigures | None = None) -> di
         "reference": result.reference,
         "log": str(result.log_path) if result.log_path else None,
         "phases": result.phases,
+        "preflight": result.preflight.to_json() if result.preflight is not None else None,
         "loop": {
             "ticks": st.ticks,
             "missed_deadlines": st.missed_deadlines,
@@ -230,6 +244,8 @@ def print_result(
     """Print how the flight ended, its Table I and metrics (from the log); returns them."""
     from groundstation.core.metrics import format_metrics, format_table
 
+    from groundstation.flight.preflight import format_checklist
+
     stream = stream or sys.stdout
     figures = flight_figures(result)
     if as_json:
@@ -243,6 +259,11 @@ def print_result(
         file=stream,
     )
     print(f"log: {result.log_path}", file=stream)
+    if result.preflight is not None and (
+        result.outcome in (Outcome.PREFLIGHT_PASSED, Outcome.PREFLIGHT_FAILED)
+    ):
+        print(format_checklist(result.preflight), file=stream)
+        return figures
     print(
         f"loop: {st.ticks} ticks, {st.missed_deadlines} missed deadlines, "
         f"stale {st.stale}, {st.saturations} saturated ticks",
@@ -283,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             view=not args.no_view,
             config=config,
+            preflight_only=args.preflight_only,
         )
     )
     print_result(result, as_json=args.json)

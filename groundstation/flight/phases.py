@@ -59,6 +59,8 @@ class Outcome(StrEnum):
     ABORTED = "aborted"
     #: A preflight check failed, or a link never came up: nothing was armed.
     PREFLIGHT_FAILED = "preflight_failed"
+    #: ``--preflight-only``: every check passed; nothing was armed.
+    PREFLIGHT_PASSED = "preflight_passed"
 
 
 @dataclass

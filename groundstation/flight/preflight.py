@@ -12,6 +12,9 @@ checks:
   the air, so a guess is not safe);
 * the swing sensor live and (with ``flight.require_calibrated``) calibrated;
 * ``|xi2 - xi1|`` within ``(|l1 - l2|, l1 + l2)``: positions the cables allow;
+* the aligned positions (each vehicle's local frame mapped by ``[frames]``) as far apart
+  as the start formation's (:data:`FORMATION_TOLERANCE_M`) and each heading within
+  :data:`HEADING_TOLERANCE_DEG` of ``start.yaw_deg``: a wrong transform is refused here;
 * MPC_THR_HOVER, THR_MDL_FAC, COM_OF_LOSS_T read; COM_OF_LOSS_T at most
   :data:`MAX_OFFBOARD_LOSS_S`, so a stalled ground station ends in the failsafe;
 * each vehicle's thrust model reconciled with the autopilot's
@@ -28,6 +31,7 @@ request (Ctrl-C). What the checks log (unreadable parameters, thrust models,
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -63,6 +67,7 @@ __all__ = [
     "PreflightVehicle",
     "PreflightSwing",
     "EventLog",
+    "format_checklist",
 ]
 
 T = TypeVar("T")
@@ -70,6 +75,11 @@ T = TypeVar("T")
 #: Longest offboard-loss timeout (PX4 COM_OF_LOSS_T) accepted: a stalled ground station must
 #: end in the vehicles' failsafe within about a second.
 MAX_OFFBOARD_LOSS_S = 1.0
+#: How far the measured distance between the vehicles may be from the start formation's,
+#: and each measured heading from ``start.yaw_deg``: beyond, ``[frames]`` (or the vehicles'
+#: placement) is wrong and the controller would fly the cables into a wrong geometry.
+FORMATION_TOLERANCE_M = 0.3
+HEADING_TOLERANCE_DEG = 15.0
 #: Autopilot parameters read (and logged) in preflight.
 PARAMETERS = ("MPC_THR_HOVER", "THR_MDL_FAC", "COM_OF_LOSS_T")
 
@@ -83,6 +93,7 @@ CHECKLIST: dict[str, str] = {
     "swing.live": "swing sensor live",
     "swing.calibrated": "swing sensor calibrated",
     "cables": "distance between the vehicles possible with the cables",
+    "frames": "aligned positions and headings agree with the start formation ([frames])",
     "vehicle1.params": "vehicle 1: " + ", ".join(PARAMETERS) + " read",
     "vehicle1.offboard_loss": f"vehicle 1: offboard-loss failsafe within {MAX_OFFBOARD_LOSS_S:g} s",
     "vehicle2.params": "vehicle 2: " + ", ".join(PARAMETERS) + " read",
@@ -191,6 +202,39 @@ class PreflightReport:
                 for c in self.checks
             ],
         }
+
+
+_MARK = {
+    CheckStatus.PASSED: "PASS",
+    CheckStatus.WARNING: "WARN",
+    CheckStatus.FAILED: "FAIL",
+    CheckStatus.NOT_RUN: "----",
+}
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k}={_value(x)}" for k, x in v.items()) + "}"
+    return str(v)
+
+
+def format_checklist(report: PreflightReport) -> str:
+    """The checklist as text: one line per check, its status, what it measured, why."""
+    lines = []
+    for c in report.checks:
+        line = f"[{_MARK[c.status]}] {c.key:24s} {c.title}"
+        if c.measured:
+            line += "\n         " + ", ".join(f"{k}={_value(v)}" for k, v in c.measured.items())
+        if c.message:
+            line += f"\n         {c.message}"
+        lines.append(line)
+    verdict = "passed" if report.passed else "FAILED"
+    lines.append(f"preflight {verdict}")
+    return "\n".join(lines)
 
 
 class EventLog(Protocol):
@@ -316,6 +360,7 @@ class Preflight:
         await self._check_vehicles()
         await self._check_swing()
         self._check_cables()
+        self._check_frames()
         for v in self.vehicles:
             await self._check_params(v)
         self._check_thrust_models()
@@ -414,6 +459,39 @@ class Preflight:
         self.report.distance_m = d
         self._pass(measured)
 
+    def _check_frames(self) -> None:
+        self._current = "frames"
+        p1, p2 = (_position(v) for v in self.vehicles)
+        start = self.mission.start
+        d = float(np.linalg.norm(p2 - p1))
+        d_start = float(np.linalg.norm(start.xi2 - start.xi1))
+        headings = [_heading_deg(v) for v in self.vehicles]
+        measured: dict[str, Any] = {
+            "distance_m": d,
+            "start_distance_m": d_start,
+            "headings_deg": headings,
+            "start_yaw_deg": list(start.yaw_deg),
+        }
+        hint = " (check [frames], or run `groundstation align`)"
+        if abs(d - d_start) > FORMATION_TOLERANCE_M:
+            raise self._fail(
+                f"aligned positions contradict the cable geometry: the vehicles are {d:.3f} m "
+                f"apart, the start formation {d_start:.3f} m (tolerance "
+                f"{FORMATION_TOLERANCE_M:g} m){hint}",
+                measured,
+            )
+        for i, (h, want) in enumerate(zip(headings, start.yaw_deg, strict=True)):
+            if h is None:
+                continue
+            off = abs(math.remainder(h - want, 360.0))
+            if off > HEADING_TOLERANCE_DEG:
+                raise self._fail(
+                    f"vehicle {i + 1}: aligned heading {h:.1f} deg, start.yaw_deg {want:g} "
+                    f"(off by {off:.1f} > {HEADING_TOLERANCE_DEG:g} deg){hint}",
+                    measured,
+                )
+        self._pass(measured)
+
     async def _check_params(self, v: PreflightVehicle) -> None:
         name = f"vehicle{v.index + 1}"
         self._current = f"{name}.params"
@@ -495,6 +573,15 @@ class Preflight:
 
 def _healthy(v: PreflightVehicle) -> Callable[[], bool]:
     return lambda: v.status.health_ok
+
+
+def _heading_deg(v: PreflightVehicle) -> float | None:
+    """ENU heading of ``v`` in the world (deg), None without attitude telemetry."""
+    a = v.attitude
+    if a is None:
+        return None
+    w, x, y, z = (float(c) for c in a.q_enu_flu)
+    return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
 def _position(v: PreflightVehicle) -> NDArray[np.float64]:

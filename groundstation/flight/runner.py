@@ -173,8 +173,8 @@ class FlightResult:
 
     @property
     def ok(self) -> bool:
-        """Whether the flight completed as planned."""
-        return self.outcome is Outcome.COMPLETED
+        """Whether the flight completed as planned (or a ``--preflight-only`` run passed)."""
+        return self.outcome in (Outcome.COMPLETED, Outcome.PREFLIGHT_PASSED)
 
 
 class MissionRunner:
@@ -198,6 +198,9 @@ class MissionRunner:
     links
         Opens the links (default: :func:`open_links` at the mission's addresses);
         tests pass fakes.
+    preflight_only
+        Run every preflight check and stop there: nothing is armed (outcome
+        ``preflight_passed`` or ``preflight_failed``, the checklist in ``preflight``).
     """
 
     def __init__(
@@ -210,7 +213,9 @@ class MissionRunner:
         log_dir: str | Path | None = "logs",
         view: bool = True,
         links: LinksOpener | None = None,
+        preflight_only: bool = False,
     ) -> None:
+        self.preflight_only = preflight_only
         self.mission = mission
         self.controller_name = controller_name
         self.config = config or FlightConfig.from_raw(mission.raw, mission.source)
@@ -405,7 +410,12 @@ class MissionRunner:
         outcome, reason = Outcome.COMPLETED, ""
         try:
             seq.enter(Phase.PREFLIGHT)
-            await seq.fly(await pre.run())
+            report = await pre.run()
+            if self.preflight_only:
+                outcome = Outcome.PREFLIGHT_PASSED
+                log.event(EventKind.INFO, message="preflight only: passed, nothing armed")
+            else:
+                await seq.fly(report)
         except PreflightError as e:
             outcome, reason = Outcome.PREFLIGHT_FAILED, str(e)
             log.event(EventKind.FAULT, reason=f"preflight: {e}")

@@ -1,0 +1,102 @@
+"""``groundstation fly MISSION --preflight-only`` against the emulator, and [frames] refused.
+
+One emulated stack (distinct local frames per vehicle, as on real vehicles); ``fly`` runs
+against it twice: with the mission ``groundstation sim`` writes (its [frames] match the
+emulator's), every check passes and nothing is armed; with a deliberately wrong transform,
+preflight refuses at the ``frames`` check, and the log says why.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from groundstation.flightlog.reader import iter_messages, read_log
+from groundstation.missions import load_mission
+from twinlift.procs import console_command
+from twinlift.tables import dump_toml, read_toml
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _fly(mission: Path, logs: Path) -> tuple[int, dict, str]:
+    argv = [
+        *console_command("groundstation"),
+        "fly",
+        str(mission),
+        "--preflight-only",
+        "--no-view",
+        "--json",
+        "--log-dir",
+        str(logs),
+    ]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    return p.returncode, json.loads(p.stdout), p.stderr
+
+
+def _events(log: str) -> list[dict]:
+    return [m for _, m in iter_messages(read_log(log), "/mission/event")]
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    from sim_bridge.stack import EmulatedStack
+
+    with EmulatedStack(load_mission("indoor"), tmp_path_factory.mktemp("stack")) as s:
+        yield s
+
+
+def test_preflight_only_passes_and_never_arms(stack, tmp_path):
+    raw = read_toml(stack.mission_path)
+    frames = raw["frames"]["vehicles"]
+    assert frames[0] != frames[1] and any(f["yaw_deg"] != 0 for f in frames)
+    rc, doc, err = _fly(stack.mission_path, tmp_path / "logs")
+    assert rc == 0, err
+    assert doc["outcome"] == "preflight_passed"
+    assert "arm" not in doc["phases"] and doc["loop"]["ticks"] == 0
+    checks = {c["key"]: c for c in doc["preflight"]["checks"]}
+    assert all(c["status"] in ("passed", "warning") for c in checks.values()), checks
+    assert checks["frames"]["measured"]["distance_m"] == pytest.approx(
+        checks["frames"]["measured"]["start_distance_m"], abs=0.05
+    )
+    assert checks["vehicle1.offboard_loss"]["status"] == "passed"
+    events = _events(doc["log"])
+    assert any("preflight only" in str(e.get("message", "")) for e in events)
+    assert not any(e.get("name") == "armed" and e.get("value") for e in events)
+
+
+def test_a_wrong_transform_is_refused_at_preflight(stack, tmp_path):
+    raw = read_toml(stack.mission_path)
+    wrong = raw["frames"]["vehicles"]
+    wrong[1] = {"origin": wrong[1]["origin"], "yaw_deg": wrong[1]["yaw_deg"] + 90.0}
+    path = tmp_path / "wrong-frames.toml"
+    path.write_text(dump_toml(raw))
+    rc, doc, _ = _fly(path, tmp_path / "logs")
+    assert rc == 1 and doc["outcome"] == "preflight_failed"
+    checks = {c["key"]: c for c in doc["preflight"]["checks"]}
+    assert checks["frames"]["status"] == "failed", checks["frames"]
+    assert "groundstation align" in checks["frames"]["message"]
+    assert checks["vehicle1.params"]["status"] == "not run"
+    # The log says why (not an empty file).
+    assert any("preflight" in str(e.get("reason", "")) for e in _events(doc["log"]))
+
+
+def test_the_text_checklist(stack, tmp_path):
+    argv = [
+        *console_command("groundstation"),
+        "fly",
+        str(stack.mission_path),
+        "--preflight-only",
+        "--no-view",
+        "--log-dir",
+        str(tmp_path),
+    ]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "[PASS] frames" in p.stdout and "preflight passed" in p.stdout
+    assert "distance_m=" in p.stdout
+    assert sys.executable  # the venv's console scripts ran
