@@ -243,7 +243,6 @@ def print_result(
 ) -> FlightFigures:
     """Print how the flight ended, its Table I and metrics (from the log); returns them."""
     from groundstation.core.metrics import format_metrics, format_table
-
     from groundstation.flight.preflight import format_checklist
 
     stream = stream or sys.stdout
