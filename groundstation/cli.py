@@ -25,6 +25,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "groundstation.flight.fly_cli",
         "fly real or emulated vehicles at the mission's addresses",
     ),
+    "align": (
+        "groundstation.flight.align",
+        "measure each vehicle's local frame on the ground; write the mission's [frames]",
+    ),
     "replay": ("groundstation.flightlog.replay_cli", "Table I and plots from a flight log (MCAP)"),
     "missions": ("groundstation.missions.mission", "list the built-in missions or print one"),
 }

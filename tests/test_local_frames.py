@@ -108,3 +108,37 @@ def test_the_emulator_gives_each_vehicle_its_own_frame():
     cfg = EmulatorConfig.from_dict({"vehicle2": {"local_origin": [1, 2, 0], "local_yaw_deg": 5}})
     assert cfg.vehicles[1].frame == LocalFrame((1.0, 2.0, 0.0), 5.0)
     assert cfg.vehicles[0].frame == DEFAULT_LOCAL_FRAMES[0]
+
+
+def _reading(p, heading, spread=0.005, speed=0.0, tilt=1.0):
+    from groundstation.flight.align import VehicleReading
+
+    return VehicleReading(np.asarray(p, float), heading, spread, speed, tilt, 100)
+
+
+def test_solve_frames_inverts_what_the_vehicles_report():
+    from groundstation.flight.align import Placement, solve_frames
+
+    truth = (LocalFrame((0.3, -0.2, 0.0), 25.0), LocalFrame((-0.5, 0.4, 0.0), -60.0))
+    placed = (np.array([-0.8, 0.0, 0.0]), np.array([0.8, 0.0, 0.0]))
+    headings = (0.0, 10.0)
+    readings = [
+        _reading(f.position_to_local(p), math.degrees(f.yaw_to_local(math.radians(h))))
+        for f, p, h in zip(truth, placed, headings, strict=True)
+    ]
+    frames = solve_frames(Placement(placed, headings), readings)
+    for got, want in zip(frames, truth, strict=True):
+        assert got.yaw_deg == pytest.approx(want.yaw_deg)
+        np.testing.assert_allclose(got.origin, want.origin, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "kw, why",
+    [({"spread": 0.2}, "not still"), ({"speed": 0.5}, "not still"), ({"tilt": 30}, "level")],
+)
+def test_solve_frames_refuses_untrustworthy_readings(kw, why):
+    from groundstation.flight.align import AlignError, Placement, solve_frames
+
+    placed = (np.zeros(3), np.array([1.6, 0.0, 0.0]))
+    with pytest.raises(AlignError, match=why):
+        solve_frames(Placement(placed, (0.0, 0.0)), [_reading([0, 0, 0], 0.0, **kw)] * 2)

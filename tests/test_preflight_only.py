@@ -100,3 +100,35 @@ def test_the_text_checklist(stack, tmp_path):
     assert "[PASS] frames" in p.stdout and "preflight passed" in p.stdout
     assert "distance_m=" in p.stdout
     assert sys.executable  # the venv's console scripts ran
+
+
+def _align(mission: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    argv = [*console_command("groundstation"), "align", str(mission), *extra]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=120)
+
+
+def test_align_measures_the_emulated_frames(stack, tmp_path):
+    from groundstation.flight.frames_config import read_frames
+    from sim_bridge.stack import emulated_frames
+
+    raw = read_toml(stack.mission_path)
+    out = tmp_path / "frames.toml"
+    p = _align(stack.mission_path, "--out", str(out), "--seconds", "1")
+    assert p.returncode == 0, p.stderr
+    measured = read_frames({"frames": {"calibration": str(out)}})
+    for got, want in zip(measured, emulated_frames(raw), strict=True):
+        assert got.yaw_deg == pytest.approx(want.yaw_deg, abs=1.0)
+        assert got.origin == pytest.approx(want.origin, abs=0.05)
+    # A mission that uses the calibration passes preflight.
+    raw["frames"] = {"calibration": str(out)}
+    path = tmp_path / "aligned.toml"
+    path.write_text(dump_toml(raw))
+    rc, doc, err = _fly(path, tmp_path / "logs")
+    assert rc == 0 and doc["outcome"] == "preflight_passed", err
+
+
+def test_align_refuses_a_placement_the_cables_do_not_allow(stack, tmp_path):
+    out = tmp_path / "frames.toml"
+    p = _align(stack.mission_path, "--positions", "0,0,0", "9,0,0", "--out", str(out))
+    assert p.returncode == 1 and "inconsistent with the cables" in p.stderr
+    assert "Traceback" not in p.stderr and not out.exists()

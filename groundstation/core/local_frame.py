@@ -62,7 +62,8 @@ class LocalFrame:
     # -- local -> world ------------------------------------------------------------------------
     def position_to_world(self, p_local: ArrayLike) -> Vec:
         """A local ENU position in the world frame."""
-        return np.asarray(self.origin, dtype=float) + self._rz() @ np.asarray(p_local, float)
+        out: Vec = np.asarray(self.origin, dtype=float) + self._rz() @ np.asarray(p_local, float)
+        return out
 
     def vector_to_world(self, v_local: ArrayLike) -> Vec:
         """A local ENU vector (velocity) in the world frame."""
