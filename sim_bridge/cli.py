@@ -17,6 +17,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from sim_bridge.config import EmulatorConfig
+from twinlift.cli_checks import duration_arg, writable_file_problem
 from twinlift.errors import TwinLiftError
 
 if TYPE_CHECKING:
@@ -72,7 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-imu", action="store_true", help="no IMU pseudo-terminal")
     run.add_argument("--truth", type=_host_port, metavar="HOST:PORT", help="truth channel address")
     run.add_argument("--no-truth", action="store_true", help="no truth side channel")
-    run.add_argument("--duration", type=float, help="stop after this many sim seconds")
+    run.add_argument(
+        "--duration",
+        type=duration_arg(1e7),
+        help="stop after this many sim seconds (finite, > 0)",
+    )
     run.add_argument("--stats-json", metavar="PATH", help="also write the exit counters here")
     for name, text in (
         ("params", "list the autopilot parameters"),
@@ -95,6 +100,11 @@ def _run(args: argparse.Namespace) -> int:
     from sim_bridge.bridge import Bridge
     from sim_bridge.plant import make_world
 
+    if args.stats_json:
+        # Checked before the run, not after it (an hour of emulation for nothing).
+        problem = writable_file_problem(args.stats_json)
+        if problem is not None:
+            raise SystemExit(f"sim-bridge: error: --stats-json {problem}")
     mission, config = _load(args.mission)
     config = config.with_overrides(
         gcs_host=args.gcs_host,
@@ -138,8 +148,12 @@ def _run(args: argparse.Namespace) -> int:
         counters = bridge.counters()
     _say("stats " + json.dumps(counters, separators=(",", ":")))
     if args.stats_json:
-        with open(args.stats_json, "w") as f:
-            json.dump(counters, f, indent=2)
+        try:
+            with open(args.stats_json, "w") as f:
+                json.dump(counters, f, indent=2)
+        except OSError as e:
+            print(f"sim-bridge: error: --stats-json {args.stats_json}: {e}", file=sys.stderr)
+            return 1
     return 0
 
 

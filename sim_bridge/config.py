@@ -40,6 +40,7 @@ All defaults spelled out::
     [emulator.imu]                 # the cargo IMU (WitMotion frames on a pseudo-terminal)
     enabled = true
     link = ""                      # optional symlink to the pty, e.g. "/tmp/twinlift-imu"
+                                   # (only in /tmp, /run/twinlift or $XDG_RUNTIME_DIR)
     rate_hz = 100.0
     noise_deg = 0.1                # on the angle about the IMU's y axis (theta_s)
     bias_deg = 0.0
@@ -64,6 +65,8 @@ All defaults spelled out::
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -198,6 +201,35 @@ class VioConfig:
         return out
 
 
+def run_directories() -> tuple[str, ...]:
+    """Where a mission file may create the IMU's symlink: the temporary directory,
+    ``/run/twinlift`` and ``$XDG_RUNTIME_DIR`` (resolved)."""
+    roots = [tempfile.gettempdir(), "/run/twinlift", os.environ.get("XDG_RUNTIME_DIR", "")]
+    return tuple(os.path.realpath(r) for r in roots if r)
+
+
+def _imu_link(t: Table, name: str, default: str) -> str:
+    """A symlink path inside one of :func:`run_directories` (a mission creates and
+    deletes the link: it may not name a file anywhere else)."""
+    link = t.string(name, default)
+    if not link:
+        return link
+    if not os.path.isabs(link):
+        raise t.error(name, f"must be an absolute path, got {link!r}")
+    parent = os.path.realpath(os.path.dirname(link))
+    target = os.path.join(parent, os.path.basename(link))
+    roots = run_directories()
+    if not os.path.basename(link) or not any(
+        os.path.commonpath([target, r]) == r and target != r for r in roots
+    ):
+        raise t.error(
+            name,
+            f"{link!r} is outside the run directories ({', '.join(roots)}): a mission may "
+            "not create or delete files elsewhere (sim-bridge run --imu-pty LINK can)",
+        )
+    return target
+
+
 @dataclass(frozen=True)
 class ImuConfig:
     """The cargo IMU: WitMotion frames on a pseudo-terminal."""
@@ -217,7 +249,7 @@ class ImuConfig:
         """The cargo IMU of table ``t`` (defaults for what it leaves out)."""
         out = cls(
             enabled=t.boolean("enabled", cls.enabled),
-            link=t.string("link", cls.link),
+            link=_imu_link(t, "link", cls.link),
             rate_hz=_rate(t, "rate_hz", cls.rate_hz),
             noise_deg=t.number("noise_deg", cls.noise_deg, lo=0.0, hi=90.0, hint=" deg"),
             bias_deg=t.number("bias_deg", cls.bias_deg, lo=-90.0, hi=90.0, hint=" deg"),

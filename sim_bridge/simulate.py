@@ -49,6 +49,7 @@ from groundstation.flight.config import FlightConfig, LimitsConfig
 from groundstation.missions import Mission, load_mission, mission_reference
 from sim_bridge.physics import VehicleState, World
 from sim_bridge.plant import SensorNoise, make_world, sensor_noise, start_swing
+from twinlift.cli_checks import duration_arg
 from twinlift.errors import TwinLiftError
 
 __all__ = ["Outcome", "SimulationResult", "simulate", "start_swing"]
@@ -459,7 +460,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="reference to follow, instead of the mission's [reference] (default: step)",
     )
-    parser.add_argument("--duration", type=float, default=None, help="seconds (default: mission's)")
+    parser.add_argument(
+        "--duration",
+        type=duration_arg(),
+        default=None,
+        help="seconds, in (0, 3600] (default: the mission's)",
+    )
     parser.add_argument("--seed", type=int, default=None, help="noise and wind seed")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
 

@@ -510,6 +510,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"groundstation sim: {e}", file=sys.stderr)
         return 2
     problem = check_reference(mission, config, args.reference, "sim")
+    if problem is None:
+        from twinlift.cli_checks import writable_dir_problem
+
+        log_problem = writable_dir_problem(args.log_dir)
+        problem = f"groundstation sim: --log-dir {log_problem}" if log_problem else None
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from swing_sensor.witmotion import Angle, AngularRate, FrameParser, FrameType
+from swing_sensor.witmotion import Angle, AngularRate, FrameParser, FrameType, angle_about_y
 
 __all__ = ["DECODERS", "ImuDecoder", "ImuTick", "WitMotionDecoder", "make_decoder"]
 
@@ -62,7 +62,8 @@ class WitMotionDecoder:
     """WitMotion standard protocol: a tick ends with its angle frame (0x53).
 
     The rate about y is the angular-rate frame (0x52) ``wy`` received since
-    the previous angle frame; the angle about y is the angle frame's pitch.
+    the previous angle frame; the angle about y is the angle frame's pitch, unfolded past
+    +-90 deg with its roll (:func:`~swing_sensor.witmotion.angle_about_y`).
     """
 
     name = "witmotion"
@@ -87,7 +88,7 @@ class WitMotionDecoder:
                 ticks.append(
                     ImuTick(
                         t=t,
-                        angle_y=angle.pitch,
+                        angle_y=angle_about_y(angle.roll, angle.pitch),
                         rate_y=None if rate is None else rate.wy,
                         saturated=rate is not None and self._rate_saturated,
                     )

@@ -28,6 +28,8 @@ from enum import IntEnum
 from swing_sensor.errors import SwingSensorError
 
 __all__ = [
+    "angle_about_y",
+    "euler_in_range",
     "ACCEL_FULL_SCALE",
     "ANGLE_FULL_SCALE",
     "FRAME_LENGTH",
@@ -176,6 +178,37 @@ def _angle_to_raw(value: float, name: str) -> int:
     # Angles wrap: +pi and -pi are the same attitude, int16 covers [-pi, pi).
     raw = round(value / ANGLE_FULL_SCALE * _RAW_SCALE)
     return (raw + 32768) % 65536 - 32768
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def euler_in_range(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """The same attitude as a WitMotion reports it: roll and yaw in [-pi, pi), pitch in
+    [-pi/2, pi/2].
+
+    Past +-90 deg of pitch the Z-Y-X Euler angles continue as ``pitch' = +-pi - pitch``
+    with roll and yaw turned by half a turn (the body is upside down).
+    """
+    p = _wrap(pitch)
+    if p > math.pi / 2.0:
+        p, roll, yaw = math.pi - p, roll + math.pi, yaw + math.pi
+    elif p < -math.pi / 2.0:
+        p, roll, yaw = -math.pi - p, roll + math.pi, yaw + math.pi
+    return _wrap(roll), p, _wrap(yaw)
+
+
+def angle_about_y(roll: float, pitch: float) -> float:
+    """The rotation about the IMU's y axis from a WitMotion's roll and pitch, in [-pi, pi).
+
+    Pitch alone stops at +-90 deg; beyond, the sensor reports roll near +-180 deg and
+    ``pitch = +-180 - angle``: that is unfolded here, so a swing past 90 deg (or a sensor
+    mounted upside down) reads continuously.
+    """
+    if abs(_wrap(roll)) > math.pi / 2.0:
+        return _wrap(math.pi - pitch)
+    return _wrap(pitch)
 
 
 def _temperature_to_raw(temperature_c: float) -> int:

@@ -46,6 +46,9 @@ GROUPS = {
 NEEDS_OTHER = {
     # The embedded fallback broker: the laptop's (groundstation), never the Pi's.
     "swing_sensor": {"swing_sensor.broker"},
+    # Deriving the model again needs sympy (a [test] tool); campaigns need [campaign].
+    "groundstation": {"groundstation.core.derivation"},
+    "sim_bridge": {"sim_bridge.campaign"},
 }
 LEAN = ("swing-sensor", "onboard")
 
@@ -106,7 +109,9 @@ import importlib, pkgutil, sys
 import {package} as pkg
 bad = []
 for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
-    if m.name in {skip!r} or m.name.endswith(".__main__"):
+    if any(m.name == s or m.name.startswith(s + ".") for s in {skip!r}):
+        continue
+    if m.name.endswith(".__main__"):
         continue
     try:
         importlib.import_module(m.name)

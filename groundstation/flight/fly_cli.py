@@ -292,6 +292,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"groundstation fly: {e}", file=sys.stderr)
         return 2
     problem = check_reference(mission, config, args.reference, "fly")
+    if problem is None and args.log_dir:
+        from twinlift.cli_checks import writable_dir_problem
+
+        log_problem = writable_dir_problem(args.log_dir)
+        if log_problem is not None:
+            problem = f"groundstation fly: --log-dir {log_problem}"
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2

@@ -22,7 +22,12 @@ from numpy.typing import NDArray
 
 from sim_bridge.config import ImuConfig
 from sim_bridge.errors import ImuPortError
-from swing_sensor.witmotion import encode_acceleration, encode_angle, encode_angular_rate
+from swing_sensor.witmotion import (
+    encode_acceleration,
+    encode_angle,
+    encode_angular_rate,
+    euler_in_range,
+)
 
 __all__ = ["ImuSample", "CargoImu", "PtySerialPort", "imu_orientation"]
 
@@ -130,7 +135,8 @@ class CargoImu:
         rate = (n[3], theta_s_rate + self._rate_bias + n[4], n[5])
         pitch = theta_s + self._pitch_offset + n[7]
         yaw = math.atan2(R[1][0], R[0][0])
-        return ImuSample((ax, ay, az), rate, (n[6], pitch, yaw))
+        # As a real WitMotion reports them: pitch within +-90 deg, roll and yaw +-180 deg.
+        return ImuSample((ax, ay, az), rate, euler_in_range(n[6], pitch, yaw))
 
 
 class PtySerialPort:
