@@ -36,6 +36,7 @@ from onboard.keys import check_key_path, generate_key_file
 from onboard.launch import READY
 from onboard.signing import key_fingerprint
 from onboard.watchdog import Failsafe
+from twinlift.install_service import Component
 from twinlift.tables import Table
 
 if TYPE_CHECKING:
@@ -306,6 +307,15 @@ async def run_router(cfg: RouterConfig, status_file: Path | None = None) -> int:
     return 0
 
 
+ONBOARD_SERVICE = Component(
+    package="onboard",
+    extra="onboard",
+    script="onboard",
+    config_name="onboard.toml",
+    unit_name="twinlift-onboard.service",
+)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``onboard`` console script."""
     parser = argparse.ArgumentParser(prog="onboard", description=__doc__.splitlines()[0])
@@ -316,10 +326,22 @@ def main(argv: list[str] | None = None) -> int:
     gen = sub.add_parser("keygen", help="write a new signing key file (mode 0600)")
     gen.add_argument("path", metavar="PATH", type=Path, help="the key file to write")
     gen.add_argument("--force", action="store_true", help="replace an existing file")
+    from twinlift.install_service import add_arguments as add_install_arguments
+
+    add_install_arguments(
+        sub.add_parser(
+            "install-service", help="create the venv, /etc/twinlift/onboard.toml and the unit"
+        ),
+        ONBOARD_SERVICE,
+    )
     args = parser.parse_args(argv)
     try:
         if args.command == "keygen":
             return keygen(args.path, args.force)
+        if args.command == "install-service":
+            from twinlift.install_service import install
+
+            return install(ONBOARD_SERVICE, args)
         logging.basicConfig(
             level=getattr(logging, args.log_level),
             format="%(asctime)s %(levelname)s %(name)s: %(message)s",

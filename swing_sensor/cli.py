@@ -26,6 +26,8 @@ from swing_sensor.errors import CalibrationError, ConfigError, NotStillError, Sw
 from swing_sensor.imu import make_decoder
 from swing_sensor.mqtt_address import ENV_PASSWORD
 from swing_sensor.payload import PayloadError
+from twinlift.install_service import Component, install
+from twinlift.install_service import add_arguments as add_install_arguments
 
 __all__ = ["main"]
 
@@ -69,6 +71,15 @@ def _add_broker(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ca-file", metavar="PEM", help="CA of the broker's certificate (mqtts)")
     p.add_argument("--cert-file", metavar="PEM", help="client certificate (mqtts, optional)")
     p.add_argument("--key-file", metavar="PEM", help="key of the client certificate")
+
+
+SWING_SERVICE = Component(
+    package="swing_sensor",
+    extra="swing-sensor",
+    script="swing-sensor",
+    config_name="swing-sensor.toml",
+    unit_name="swing-sensor.service",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,6 +133,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(func=_broker)
+
+    p = sub.add_parser(
+        "install-service",
+        help="create the venv, /etc/twinlift/swing-sensor.toml and the systemd unit",
+    )
+    add_install_arguments(p, SWING_SERVICE)
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(func=lambda args: install(SWING_SERVICE, args))
     return parser
 
 
