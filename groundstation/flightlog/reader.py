@@ -61,9 +61,12 @@ class TopicLog:
     log_time_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     messages: list[dict[str, Any]] = field(default_factory=list)
     sequence: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: Fields read as packed columns (:func:`~groundstation.flightlog.columns.read_columns`),
+    #: one row per message: what :meth:`field` answers from when ``messages`` are not kept.
+    columns: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def __len__(self) -> int:
-        return len(self.messages)
+        return max(len(self.messages), len(self.log_time_ns))
 
     def times(self, t0_ns: int) -> NDArray[np.float64]:
         """Log times in seconds after ``t0_ns``."""
@@ -75,14 +78,19 @@ class TopicLog:
         ``(N,)`` for a scalar field, ``(N, k)`` for a vector (nested lists are
         flattened row-major). Missing fields, ``null`` and rows whose size
         differs from the first one become NaN. ``key`` may be dotted
-        (``input_ages.swing``).
+        (``input_ages.swing``; a number picks a list item: ``setpoints.0.tilt_deg``).
         """
+        if key in self.columns:
+            return self.columns[key]
         parts = key.split(".")
         values: list[Any] = []
         for msg in self.messages:
             value: Any = msg
             for part in parts:
-                value = value.get(part) if isinstance(value, dict) else None
+                if isinstance(value, list) and part.isdigit():
+                    value = value[int(part)] if int(part) < len(value) else None
+                else:
+                    value = value.get(part) if isinstance(value, dict) else None
             values.append(value)
         rows: list[NDArray[np.float64] | None] = []
         for value in values:

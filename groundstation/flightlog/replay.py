@@ -304,7 +304,7 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     from groundstation.core.metrics import table_one
 
     if not isinstance(log, FlightLog):
-        log = read_log(log)
+        log = read_for_tables(log)
     notes: list[str] = [log.note] if log.note else []
     t0, t_end, t0_source = transport_window(log)
     xi1_d, xi2_d, target_source = targets_from_log(log, t0)
@@ -354,11 +354,11 @@ def _flight_metrics(
     tilt = np.full((n, 2), np.nan)
     thrust = np.full((n, 2), np.nan)
     if len(outputs):
-        sp = [m.get("setpoints") or [{}, {}] for m in outputs.messages]
-        per = np.array(
+        per = np.column_stack(
             [
-                [_num(x[i].get(k)) for i in (0, 1) for k in ("tilt_deg", "thrust_normalised")]
-                for x in sp
+                _column(outputs.field(f"setpoints.{i}.{k}"), len(outputs))
+                for i in (0, 1)
+                for k in ("tilt_deg", "thrust_normalised")
             ]
         )
         topic = logschema.CONTROL_OUTPUT_TOPIC
@@ -384,11 +384,42 @@ def _flight_metrics(
     )
 
 
-def _num(x: Any) -> float:
+def _column(a: Vec, n: int) -> Vec:
+    """A scalar field as an ``(n,)`` column (NaN where it is not one number)."""
+    return a if a.ndim == 1 and len(a) == n else np.full(n, np.nan)
+
+
+#: What Table I and the transport metrics read, per topic (the streaming read keeps only these).
+TABLE_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.VEHICLE_TELEMETRY_TOPICS[0]: ("position",),
+    logschema.VEHICLE_TELEMETRY_TOPICS[1]: ("position",),
+    logschema.SWING_TOPIC: ("swing_angle",),
+    logschema.CONTROL_INPUT_TOPIC: ("xi1", "xi2", "swing_angle", "xi1_d", "xi2_d"),
+    logschema.CONTROL_OUTPUT_TOPIC: (
+        "thrust_vectors",
+        "omega_hat",  # the plots' drag estimates
+        "Phi_hat",
+        "setpoints.0.tilt_deg",
+        "setpoints.0.thrust_normalised",
+        "setpoints.1.tilt_deg",
+        "setpoints.1.thrust_normalised",
+    ),
+    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions"),
+}
+
+
+def read_for_tables(path: str | Path) -> FlightLog:
+    """The log with what :func:`flight_tables` needs, in bounded memory.
+
+    The streaming column read (:func:`~groundstation.flightlog.columns.read_columns`);
+    a truncated or damaged file falls back to :func:`read_log`, which recovers what it can.
+    """
+    from groundstation.flightlog.columns import ColumnsUnavailableError, read_columns
+
     try:
-        return float(x)
-    except (TypeError, ValueError):
-        return float("nan")
+        return read_columns(path, TABLE_FIELDS)
+    except ColumnsUnavailableError:
+        return read_log(path)
 
 
 # --------------------------------------------------------------------------- re-run
