@@ -46,7 +46,9 @@ def _write(path, ticks=3000, seed=5):
                     "xi2_d": xi_d[1],
                 },
             )
-            ragged = rng.normal(size=6) if k % 50 != 25 else [1.0, 2.0]  # a wrong width now and then
+            ragged = (
+                rng.normal(size=6) if k % 50 != 25 else [1.0, 2.0]
+            )  # a wrong width now and then
             rec.record(
                 "/control/output",
                 t,
