@@ -132,3 +132,23 @@ def test_align_refuses_a_placement_the_cables_do_not_allow(stack, tmp_path):
     p = _align(stack.mission_path, "--positions", "0,0,0", "9,0,0", "--out", str(out))
     assert p.returncode == 1 and "inconsistent with the cables" in p.stderr
     assert "Traceback" not in p.stderr and not out.exists()
+
+
+def test_no_vehicles_leaves_a_log_that_says_why(tmp_path):
+    from groundstation.missions.mission import builtin_text
+    from twinlift.procs import free_udp_port
+
+    ports = free_udp_port(), free_udp_port()
+    mission = tmp_path / "m.toml"
+    mission.write_text(
+        builtin_text("indoor")
+        + '\n[links]\nconnect_timeout_s = 1.0\nground_routers = false\ntruth = ""\n'
+        + f'vehicles = ["udpin://127.0.0.1:{ports[0]}", "udpin://127.0.0.1:{ports[1]}"]\n'
+    )
+    argv = [*console_command("groundstation"), "fly", str(mission), "--insecure"]
+    argv += ["--preflight-only", "--no-view", "--json", "--log-dir", str(tmp_path / "logs")]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    doc = json.loads(p.stdout)
+    assert p.returncode == 1 and doc["outcome"] == "preflight_failed"
+    events = _events(doc["log"])
+    assert any("no connected PX4 autopilot" in str(e.get("reason", "")) for e in events)
