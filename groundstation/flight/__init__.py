@@ -4,6 +4,7 @@
 module              job
 ==================  ==========================================================================
 ``config``          the mission's ``[links] [limits] [policy] [flight]`` tables; policy enums
+``frames_config``   the mission's ``[frames]``: each vehicle's local frame in the world
 ``phases``          phases, mission-event kinds, outcomes; the state a flight's parts share
 ``vehicle_link``    MAVSDK to both vehicles: the ground station's one MAVLink (and NED) edge
 ``swing_link``      the swing sensor's MQTT samples, validated, with reconnects
@@ -19,6 +20,7 @@ module              job
 ``runner``          one flight wired together: log, truth, links, parts
 ``view``            the live terminal view
 ``realtime``        SCHED_FIFO and the thread switch interval for a flight
-``fly_cli``         ``groundstation fly``
+``fly_cli``         ``groundstation fly`` (``--preflight-only``: the checklist, never arms)
+``align``           ``groundstation align``: measure the local frames on the ground
 ==================  ==========================================================================
 """
