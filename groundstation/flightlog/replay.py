@@ -291,8 +291,11 @@ def _truth_series(log: FlightLog, t0: int, t_end: int) -> FlightSeries | None:
     return FlightSeries("truth", t[ok], xi1[ok], xi2[ok], t[ok], th[ok])
 
 
-def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
+def flight_tables(log: FlightLog | str | Path, *, for_plots: bool = False) -> ReplayResult:
     """Table I of a flight log, from the measured signals and (if recorded) from truth.
+
+    A path is read in bounded memory (:func:`read_for_tables`: only what Table I, the
+    metrics and, with ``for_plots``, the plots use).
 
     Raises
     ------
@@ -304,7 +307,7 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     from groundstation.core.metrics import table_one
 
     if not isinstance(log, FlightLog):
-        log = read_for_tables(log)
+        log = read_for_tables(log, for_plots=for_plots)
     notes: list[str] = [log.note] if log.note else []
     t0, t_end, t0_source = transport_window(log)
     xi1_d, xi2_d, target_source = targets_from_log(log, t0)
@@ -397,8 +400,6 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
     logschema.CONTROL_INPUT_TOPIC: ("xi1", "xi2", "swing_angle", "xi1_d", "xi2_d"),
     logschema.CONTROL_OUTPUT_TOPIC: (
         "thrust_vectors",
-        "omega_hat",  # the plots' drag estimates
-        "Phi_hat",
         "setpoints.0.tilt_deg",
         "setpoints.0.thrust_normalised",
         "setpoints.1.tilt_deg",
@@ -408,16 +409,27 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def read_for_tables(path: str | Path) -> FlightLog:
-    """The log with what :func:`flight_tables` needs, in bounded memory.
+#: What the plots read beyond :data:`TABLE_FIELDS` (the drag estimates).
+PLOT_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.CONTROL_OUTPUT_TOPIC: ("omega_hat", "Phi_hat"),
+}
+
+
+def read_for_tables(path: str | Path, *, for_plots: bool = False) -> FlightLog:
+    """The log with what :func:`flight_tables` (and with ``for_plots`` the plots) need, in
+    bounded memory.
 
     The streaming column read (:func:`~groundstation.flightlog.columns.read_columns`);
     a truncated or damaged file falls back to :func:`read_log`, which recovers what it can.
     """
     from groundstation.flightlog.columns import ColumnsUnavailableError, read_columns
 
+    fields = dict(TABLE_FIELDS)
+    if for_plots:
+        for topic, extra in PLOT_FIELDS.items():
+            fields[topic] = fields.get(topic, ()) + extra
     try:
-        return read_columns(path, TABLE_FIELDS)
+        return read_columns(path, fields)
     except ColumnsUnavailableError:
         return read_log(path)
 

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     for path in args.logs:
         try:
-            results.append(flight_tables(path))
+            results.append(flight_tables(path, for_plots=bool(args.plot)))
         except (LogReadError, ReplayError) as exc:
             print(f"groundstation replay: {exc}", file=sys.stderr)
             status = 2 if isinstance(exc, LogReadError) else 1
