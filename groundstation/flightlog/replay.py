@@ -397,7 +397,7 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
     logschema.VEHICLE_TELEMETRY_TOPICS[0]: ("position",),
     logschema.VEHICLE_TELEMETRY_TOPICS[1]: ("position",),
     logschema.SWING_TOPIC: ("swing_angle",),
-    logschema.CONTROL_INPUT_TOPIC: ("xi1", "xi2", "swing_angle", "xi1_d", "xi2_d"),
+    logschema.CONTROL_INPUT_TOPIC: ("xi1_d", "xi2_d"),
     logschema.CONTROL_OUTPUT_TOPIC: (
         "thrust_vectors",
         "setpoints.0.tilt_deg",
@@ -409,6 +409,10 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: Read only for a log without vehicle telemetry or swing samples (Table I's fallbacks).
+FALLBACK_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.CONTROL_INPUT_TOPIC: ("xi1", "xi2", "swing_angle"),
+}
 #: What the plots read beyond :data:`TABLE_FIELDS` (the drag estimates).
 PLOT_FIELDS: dict[str, tuple[str, ...]] = {
     logschema.CONTROL_OUTPUT_TOPIC: ("omega_hat", "Phi_hat"),
@@ -424,12 +428,22 @@ def read_for_tables(path: str | Path, *, for_plots: bool = False) -> FlightLog:
     """
     from groundstation.flightlog.columns import ColumnsUnavailableError, read_columns
 
-    fields = dict(TABLE_FIELDS)
-    if for_plots:
-        for topic, extra in PLOT_FIELDS.items():
-            fields[topic] = fields.get(topic, ()) + extra
+    def merged(*extras: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+        fields = dict(TABLE_FIELDS)
+        for extra in extras:
+            for topic, names in extra.items():
+                fields[topic] = fields.get(topic, ()) + names
+        return fields
+
+    wanted = [PLOT_FIELDS] if for_plots else []
     try:
-        return read_columns(path, fields)
+        log = read_columns(path, merged(*wanted))
+        needs_fallback = not all(
+            log.has(t) for t in (*logschema.VEHICLE_TELEMETRY_TOPICS, logschema.SWING_TOPIC)
+        )
+        if needs_fallback:  # rare: read again with the control inputs' positions and swing
+            log = read_columns(path, merged(*wanted, FALLBACK_FIELDS))
+        return log
     except ColumnsUnavailableError:
         return read_log(path)
 
