@@ -38,6 +38,9 @@ _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_METADATA, _OP_FOOTER, _OP_DATA_END = 0x0C, 0x02, 0x0F
 _U8_U64 = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")
+#: Messages of one channel whose values are turned into a column block at once: bounds the
+#: Python objects held (a recorder's chunk holds tens of thousands of messages).
+_BLOCK = 1024
 
 
 try:  # orjson parses several times faster; the standard library's json does the same job
@@ -269,18 +272,24 @@ class _Reader:
         ch.times.append(log_time)
         if ch.whole is not None:
             ch.whole.append(msg)
-        # Only the values are kept (a chunk's worth), not the message.
+        # Only the values are kept (a block's worth), not the message.
         for (name, parts), values in zip(ch.fields, ch.batch, strict=True):
             values.append(msg.get(name) if len(parts) == 1 else _value(msg, parts))
+        if ch.batch and len(ch.batch[0]) >= _BLOCK:
+            self.decode_channel(ch)
 
     def decode_batches(self) -> None:
         """Turn the values collected since the last call (one chunk's) into column blocks."""
         for ch in self.channels.values():
-            if not ch.batch or not ch.batch[0]:
-                continue
-            for (name, _parts), values in zip(ch.fields, ch.batch, strict=True):
-                ch.add(name, values)
-            ch.batch = [[] for _ in ch.fields]
+            self.decode_channel(ch)
+
+    @staticmethod
+    def decode_channel(ch: _Channel) -> None:
+        if not ch.batch or not ch.batch[0]:
+            return
+        for (name, _parts), values in zip(ch.fields, ch.batch, strict=True):
+            ch.add(name, values)
+        ch.batch = [[] for _ in ch.fields]
 
     def chunk(self, buf: bytes | memoryview, at: int) -> None:
         _start, _end, size, _crc = struct.unpack_from("<QQQI", buf, at)

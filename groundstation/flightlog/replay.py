@@ -221,17 +221,21 @@ def targets_from_log(log: FlightLog, t0_ns: int) -> tuple[Vec, Vec, str]:
 # --------------------------------------------------------------------------- series
 
 
-def _window(t: NDArray[np.int64], t0: int, t_end: int) -> NDArray[np.bool_]:
-    return (t >= t0) & (t < t_end)
-
-
 def _interp_rows(t_new: Vec, t: Vec, values: Vec) -> Vec:
     return np.column_stack([np.interp(t_new, t, values[:, k]) for k in range(values.shape[1])])
 
 
 def _finite_rows(t: Vec, values: Vec) -> tuple[Vec, Vec]:
     ok = np.isfinite(t) & np.all(np.isfinite(values.reshape(len(t), -1)), axis=1)
+    if ok.all():  # the usual case: no copies (a long log's columns are large)
+        return t, values
     return t[ok], values[ok]
+
+
+def _span(t: NDArray[np.int64], t0: int, t_end: int) -> slice:
+    """The rows of sorted log times ``t`` in ``[t0, t_end)``, as a slice (a view, no copy)."""
+    i0, i1 = np.searchsorted(t, [t0, t_end], side="left")
+    return slice(int(i0), int(i1))
 
 
 def _measured_series(log: FlightLog, t0: int, t_end: int, notes: list[str]) -> FlightSeries:
@@ -280,7 +284,7 @@ def _truth_series(log: FlightLog, t0: int, t_end: int) -> FlightSeries | None:
     truth = log.topic(logschema.TRUTH_TOPIC)
     if not len(truth):
         return None
-    sel = _window(truth.log_time_ns, t0, t_end)
+    sel = _span(truth.log_time_ns, t0, t_end)
     t = truth.times(t0)[sel]
     xi1 = truth.field("xi1")[sel]
     xi2 = truth.field("xi2")[sel]
@@ -327,9 +331,10 @@ def flight_tables(log: FlightLog | str | Path, *, for_plots: bool = False) -> Re
 
 def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, rows: Vec) -> Vec:
     """``rows`` (one per message of ``topic``) in the window, interpolated onto ``t``."""
-    times = log.topic(topic).times(t0)
-    sel = _window(log.topic(topic).log_time_ns, t0, t_end)
-    tt, vv = _finite_rows(times[sel], rows[sel].reshape(int(sel.sum()), -1))
+    tl = log.topic(topic)
+    sel = _span(tl.log_time_ns, t0, t_end)
+    tt = (tl.log_time_ns[sel] - t0).astype(np.float64) * 1e-9
+    tt, vv = _finite_rows(tt, rows[sel].reshape(len(tt), -1))
     if len(tt) == 0:
         return np.full((len(t), rows.reshape(len(rows), -1).shape[1]), np.nan)
     return _interp_rows(t, tt, vv)
