@@ -103,10 +103,13 @@ def realtime_slip_ms(log, t0: int) -> float:
     The spread of (log time - the truth's simulation time): a few ms of message latency
     when the physics keeps real time.
     """
-    from groundstation.flightlog.reader import iter_messages
+    import numpy as np
 
-    d = [(t - t0) * 1e-9 - m["t_sim_s"] for t, m in iter_messages(log, "/truth") if t >= t0]
-    return 1000.0 * (max(d) - min(d)) if d else float("nan")
+    truth = log.topic("/truth")  # a column read (flight_tables) keeps t_sim_s
+    after = truth.log_time_ns >= t0
+    d = (truth.log_time_ns[after] - t0) * 1e-9 - truth.field("t_sim_s")[after]
+    d = d[np.isfinite(d)]
+    return 1000.0 * float(d.max() - d.min()) if len(d) else float("nan")
 
 
 def fly_emulated(

@@ -410,7 +410,7 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
         "setpoints.1.tilt_deg",
         "setpoints.1.thrust_normalised",
     ),
-    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions"),
+    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions", "t_sim_s"),
 }
 
 
@@ -422,6 +422,11 @@ FALLBACK_FIELDS: dict[str, tuple[str, ...]] = {
 PLOT_FIELDS: dict[str, tuple[str, ...]] = {
     logschema.CONTROL_OUTPUT_TOPIC: ("omega_hat", "Phi_hat"),
 }
+
+
+def _projected(log: FlightLog) -> bool:
+    """Whether ``log`` is a column read (:func:`read_for_tables`): messages not kept."""
+    return any(t.columns and not t.messages and len(t.log_time_ns) for t in log.topics.values())
 
 
 def read_for_tables(path: str | Path, *, for_plots: bool = False) -> FlightLog:
@@ -528,6 +533,8 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     from groundstation.missions import load_mission_text
 
     flight = log if isinstance(log, FlightLog) else read_log(log)
+    if _projected(flight):  # a column read (flight_tables of a path): the whole log is needed
+        flight = read_log(flight.path)
     info = flight.info
     text = info.get("mission_toml") or ""
     if not text:
