@@ -14,6 +14,10 @@ All defaults spelled out::
     gcs_port = 14540               # 14541
     bind_host = "127.0.0.1"        # where it listens; 0 = any free port
     bind_port = 0
+    local_origin = [0.35, -0.25, 0.0]   # [-0.4, 0.3, 0.0]: where the vehicle's own local
+    local_yaw_deg = 23.0           # -41.0  frame (VIO) sits in the world, as on real vehicles;
+                                   # LOCAL_POSITION_NED, ODOMETRY, attitudes and setpoints are
+                                   # in it. `groundstation sim` writes the matching [frames].
 
     [emulator.telemetry]           # Hz; 0 switches a stream off
     heartbeat_hz = 1.0
@@ -36,6 +40,7 @@ All defaults spelled out::
     [emulator.imu]                 # the cargo IMU (WitMotion frames on a pseudo-terminal)
     enabled = true
     link = ""                      # optional symlink to the pty, e.g. "/tmp/twinlift-imu"
+                                   # (only in /tmp, /run/twinlift or $XDG_RUNTIME_DIR)
     rate_hz = 100.0
     noise_deg = 0.1                # on the angle about the IMU's y axis (theta_s)
     bias_deg = 0.0
@@ -60,10 +65,13 @@ All defaults spelled out::
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from groundstation.core.local_frame import LocalFrame
 from sim_bridge.errors import EmulatorConfigError
 from twinlift.px4 import OffboardLossAction
 from twinlift.tables import Table
@@ -77,7 +85,15 @@ __all__ = [
     "TruthConfig",
     "FailsafeConfig",
     "OFFBOARD_LOSS_ACTIONS",
+    "DEFAULT_LOCAL_FRAMES",
 ]
+
+#: Each emulated vehicle's local frame by default: distinct, as two VIO cameras switched on
+#: in different places would make them (every emulated flight exercises ``[frames]``).
+DEFAULT_LOCAL_FRAMES = (
+    LocalFrame((0.35, -0.25, 0.0), 23.0),
+    LocalFrame((-0.4, 0.3, 0.0), -41.0),
+)
 
 #: ``offboard_loss_action`` -> PX4 ``COM_OBL_RC_ACT``: the actions the emulator flies.
 OFFBOARD_LOSS_ACTIONS = {
@@ -108,11 +124,24 @@ class VehicleLinkConfig:
     gcs_port: int = 14540
     bind_host: str = "127.0.0.1"
     bind_port: int = 0
+    #: Where the vehicle's local frame sits in the world (ENU, m) and its yaw (deg).
+    local_origin: Vec3 = (0.0, 0.0, 0.0)
+    local_yaw_deg: float = 0.0
+
+    @property
+    def frame(self) -> LocalFrame:
+        """The vehicle's local frame in the world."""
+        return LocalFrame(self.local_origin, self.local_yaw_deg)
 
     @classmethod
     def read(cls, t: Table, index: int) -> VehicleLinkConfig:
         """Vehicle ``index``'s link (sysid ``index + 1``, PX4 SITL's port by default)."""
+        default = DEFAULT_LOCAL_FRAMES[index]
         out = cls(
+            local_origin=_vec3(t, "local_origin", default.origin),
+            local_yaw_deg=t.number(
+                "local_yaw_deg", default.yaw_deg, lo=-360.0, hi=360.0, hint=" deg"
+            ),
             sysid=t.integer("sysid", index + 1, lo=1, hi=254),
             gcs_host=t.host("gcs_host", cls.gcs_host),
             gcs_port=t.integer("gcs_port", 14540 + index, lo=1, hi=65535),
@@ -172,6 +201,35 @@ class VioConfig:
         return out
 
 
+def run_directories() -> tuple[str, ...]:
+    """Where a mission file may create the IMU's symlink: the temporary directory,
+    ``/run/twinlift`` and ``$XDG_RUNTIME_DIR`` (resolved)."""
+    roots = [tempfile.gettempdir(), "/run/twinlift", os.environ.get("XDG_RUNTIME_DIR", "")]
+    return tuple(os.path.realpath(r) for r in roots if r)
+
+
+def _imu_link(t: Table, name: str, default: str) -> str:
+    """A symlink path inside one of :func:`run_directories` (a mission creates and
+    deletes the link: it may not name a file anywhere else)."""
+    link = t.string(name, default)
+    if not link:
+        return link
+    if not os.path.isabs(link):
+        raise t.error(name, f"must be an absolute path, got {link!r}")
+    parent = os.path.realpath(os.path.dirname(link))
+    target = os.path.join(parent, os.path.basename(link))
+    roots = run_directories()
+    if not os.path.basename(link) or not any(
+        os.path.commonpath([target, r]) == r and target != r for r in roots
+    ):
+        raise t.error(
+            name,
+            f"{link!r} is outside the run directories ({', '.join(roots)}): a mission may "
+            "not create or delete files elsewhere (sim-bridge run --imu-pty LINK can)",
+        )
+    return target
+
+
 @dataclass(frozen=True)
 class ImuConfig:
     """The cargo IMU: WitMotion frames on a pseudo-terminal."""
@@ -191,7 +249,7 @@ class ImuConfig:
         """The cargo IMU of table ``t`` (defaults for what it leaves out)."""
         out = cls(
             enabled=t.boolean("enabled", cls.enabled),
-            link=t.string("link", cls.link),
+            link=_imu_link(t, "link", cls.link),
             rate_hz=_rate(t, "rate_hz", cls.rate_hz),
             noise_deg=t.number("noise_deg", cls.noise_deg, lo=0.0, hi=90.0, hint=" deg"),
             bias_deg=t.number("bias_deg", cls.bias_deg, lo=-90.0, hi=90.0, hint=" deg"),
@@ -258,9 +316,14 @@ class FailsafeConfig:
 
 
 def _default_vehicles() -> tuple[VehicleLinkConfig, VehicleLinkConfig]:
+    f1, f2 = DEFAULT_LOCAL_FRAMES
     return (
-        VehicleLinkConfig(sysid=1, gcs_port=14540),
-        VehicleLinkConfig(sysid=2, gcs_port=14541),
+        VehicleLinkConfig(
+            sysid=1, gcs_port=14540, local_origin=f1.origin, local_yaw_deg=f1.yaw_deg
+        ),
+        VehicleLinkConfig(
+            sysid=2, gcs_port=14541, local_origin=f2.origin, local_yaw_deg=f2.yaw_deg
+        ),
     )
 
 

@@ -47,7 +47,7 @@ def _labels(fig) -> list[str]:
 
 
 def test_comparison_figures_of_real_flights(sim_logs, tmp_path):
-    results = [flight_tables(p) for p in sim_logs]
+    results = [flight_tables(p, for_plots=True) for p in sim_logs]
     figs = comparison_figures(results)
     assert {"swing", "positions", "errors", "estimates", "tensions", "timing", "top_view"} == set(
         figs

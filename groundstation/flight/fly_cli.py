@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, FlightConfigError
-from groundstation.flight.phases import Phase
+from groundstation.flight.phases import Outcome, Phase
 from groundstation.flight.runner import FlightResult, MissionRunner
 from groundstation.flightlog.live import DEFAULT_PORT, FoxgloveServer
 from groundstation.flightlog.sink import LiveTap
@@ -68,11 +68,18 @@ async def fly(
     config: FlightConfig | None = None,
     install_signals: bool = True,
     live: LiveTap | None = None,
+    preflight_only: bool = False,
 ) -> FlightResult:
     """Fly ``mission`` with ``controller`` (``reference``: the transport's kind, else the
     mission's); Ctrl-C and SIGTERM end the flight safely; ``live``: also stream it there."""
     runner = MissionRunner(
-        mission, controller, reference=reference, config=config, log_dir=log_dir, view=view
+        mission,
+        controller,
+        reference=reference,
+        config=config,
+        log_dir=log_dir,
+        view=view,
+        preflight_only=preflight_only,
     )
     runner.live = live
     loop = asyncio.get_running_loop()
@@ -247,6 +254,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_realtime_argument(parser)
     add_foxglove_argument(parser)
+    parser.add_argument(
+        "--preflight-only",
+        action="store_true",
+        help="run every preflight check against the vehicles, print the checklist with the "
+        "measured values, and stop: never arms",
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -287,6 +300,7 @@ def result_doc(result: FlightResult, figures: FlightFigures | None = None) -> di
         "reference": result.reference,
         "log": str(result.log_path) if result.log_path else None,
         "phases": result.phases,
+        "preflight": result.preflight.to_json() if result.preflight is not None else None,
         "loop": {
             "ticks": st.ticks,
             "missed_deadlines": st.missed_deadlines,
@@ -305,6 +319,7 @@ def print_result(
     result: FlightResult, *, as_json: bool = False, stream: TextIO | None = None
 ) -> FlightFigures:
     """Print how the flight ended, its Table I and metrics (from the log); returns them."""
+    from groundstation.flight.preflight import format_checklist
     from groundstation.flightlog.tables import metrics_table, print_tables, table_one_table
 
     stream = stream or sys.stdout
@@ -320,6 +335,11 @@ def print_result(
         file=stream,
     )
     print(f"log: {result.log_path}", file=stream)
+    if result.preflight is not None and (
+        result.outcome in (Outcome.PREFLIGHT_PASSED, Outcome.PREFLIGHT_FAILED)
+    ):
+        print(format_checklist(result.preflight), file=stream)
+        return figures
     stale = ", ".join(f"{k} {v}" for k, v in st.stale.items() if v) or "none"
     print(
         f"loop: {st.ticks} ticks, {st.missed_deadlines} missed deadlines, "
@@ -348,6 +368,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"groundstation fly: {e}", file=sys.stderr)
         return 2
     problem = check_reference(mission, config, args.reference, "fly")
+    if problem is None and args.log_dir:
+        from twinlift.cli_checks import writable_dir_problem
+
+        log_problem = writable_dir_problem(args.log_dir)
+        if log_problem is not None:
+            problem = f"groundstation fly: --log-dir {log_problem}"
     if problem is not None:
         print(problem, file=sys.stderr)
         return 2
@@ -361,6 +387,7 @@ def run(args: argparse.Namespace) -> int:
                 view=not args.no_view,
                 config=config,
                 live=live,
+                preflight_only=args.preflight_only,
             )
         )
     print_result(result, as_json=args.json)

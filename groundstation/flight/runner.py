@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from groundstation.core.controllers import make_controller
+from groundstation.core.local_frame import IDENTITY, LocalFrame
 from groundstation.errors import TwinLiftError
 from groundstation.flight.config import FlightConfig, LimitsConfig, LinksConfig, PolicyAction
 from groundstation.flight.errors import FlightError, PreflightError
@@ -113,6 +114,7 @@ async def open_links(
     *,
     limits: LimitsConfig | None = None,
     on_routers: Callable[[GroundRouters], None] | None = None,
+    frames: Sequence[LocalFrame] = (IDENTITY, IDENTITY),
 ) -> AsyncIterator[FlightLinks]:
     """The ground routers (``links.ground_routers``), MAVSDK to both vehicles, MQTT to the sensor.
 
@@ -140,6 +142,7 @@ async def open_links(
                 should_stop=should_stop,
                 max_speed_mps=limits.max_speed_mps,
                 max_accel_mps2=limits.max_accel_mps2,
+                frames=frames,
             )
         )
         swing = await stack.enter_async_context(
@@ -173,8 +176,8 @@ class FlightResult:
 
     @property
     def ok(self) -> bool:
-        """Whether the flight completed as planned."""
-        return self.outcome is Outcome.COMPLETED
+        """Whether the flight completed as planned (or a ``--preflight-only`` run passed)."""
+        return self.outcome in (Outcome.COMPLETED, Outcome.PREFLIGHT_PASSED)
 
 
 class MissionRunner:
@@ -198,6 +201,9 @@ class MissionRunner:
     links
         Opens the links (default: :func:`open_links` at the mission's addresses);
         tests pass fakes.
+    preflight_only
+        Run every preflight check and stop there: nothing is armed (outcome
+        ``preflight_passed`` or ``preflight_failed``, the checklist in ``preflight``).
     """
 
     def __init__(
@@ -210,7 +216,9 @@ class MissionRunner:
         log_dir: str | Path | None = "logs",
         view: bool = True,
         links: LinksOpener | None = None,
+        preflight_only: bool = False,
     ) -> None:
+        self.preflight_only = preflight_only
         self.mission = mission
         self.controller_name = controller_name
         self.config = config or FlightConfig.from_raw(mission.raw, mission.source)
@@ -226,6 +234,7 @@ class MissionRunner:
                 lambda: self.state.stop_requested,
                 limits=self.config.limits,
                 on_routers=self._routers_up,
+                frames=self.config.frames,
             )
         )
         #: The ground routers (once up; None without them or with fake links).
@@ -427,7 +436,12 @@ class MissionRunner:
             # on a loaded machine): on the ground, off the loop, not when offboard starts.
             await asyncio.to_thread(make_controller, self.controller_name, m)
             seq.enter(Phase.PREFLIGHT)
-            await seq.fly(await pre.run())
+            report = await pre.run()
+            if self.preflight_only:
+                outcome = Outcome.PREFLIGHT_PASSED
+                log.event(EventKind.INFO, message="preflight only: passed, nothing armed")
+            else:
+                await seq.fly(report)
         except PreflightError as e:
             outcome, reason = Outcome.PREFLIGHT_FAILED, str(e)
             log.event(EventKind.FAULT, reason=f"preflight: {e}")

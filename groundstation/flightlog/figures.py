@@ -85,6 +85,8 @@ class _Flight:
         if not len(tl):
             return np.zeros(0), np.zeros((0,))
         v = tl.field(key)
+        if len(v) != len(t):  # not read (a bounded-memory read without for_plots)
+            return np.zeros(0), np.zeros((0,))
         sel = (t >= 0.0) & (t <= self.end_s)
         return t[sel], v[sel]
 

@@ -228,17 +228,21 @@ def targets_from_log(log: FlightLog, t0_ns: int) -> tuple[Vec, Vec, str]:
 # --------------------------------------------------------------------------- series
 
 
-def _window(t: NDArray[np.int64], t0: int, t_end: int) -> NDArray[np.bool_]:
-    return (t >= t0) & (t < t_end)
-
-
 def _interp_rows(t_new: Vec, t: Vec, values: Vec) -> Vec:
     return np.column_stack([np.interp(t_new, t, values[:, k]) for k in range(values.shape[1])])
 
 
 def _finite_rows(t: Vec, values: Vec) -> tuple[Vec, Vec]:
     ok = np.isfinite(t) & np.all(np.isfinite(values.reshape(len(t), -1)), axis=1)
+    if ok.all():  # the usual case: no copies (a long log's columns are large)
+        return t, values
     return t[ok], values[ok]
+
+
+def _span(t: NDArray[np.int64], t0: int, t_end: int) -> slice:
+    """The rows of sorted log times ``t`` in ``[t0, t_end)``, as a slice (a view, no copy)."""
+    i0, i1 = np.searchsorted(t, [t0, t_end], side="left")
+    return slice(int(i0), int(i1))
 
 
 def _measured_series(log: FlightLog, t0: int, t_end: int, notes: list[str]) -> FlightSeries:
@@ -287,7 +291,7 @@ def _truth_series(log: FlightLog, t0: int, t_end: int) -> FlightSeries | None:
     truth = log.topic(logschema.TRUTH_TOPIC)
     if not len(truth):
         return None
-    sel = _window(truth.log_time_ns, t0, t_end)
+    sel = _span(truth.log_time_ns, t0, t_end)
     t = truth.times(t0)[sel]
     xi1 = truth.field("xi1")[sel]
     xi2 = truth.field("xi2")[sel]
@@ -298,8 +302,11 @@ def _truth_series(log: FlightLog, t0: int, t_end: int) -> FlightSeries | None:
     return FlightSeries("truth", t[ok], xi1[ok], xi2[ok], t[ok], th[ok])
 
 
-def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
+def flight_tables(log: FlightLog | str | Path, *, for_plots: bool = False) -> ReplayResult:
     """Table I of a flight log, from the measured signals and (if recorded) from truth.
+
+    A path is read in bounded memory (:func:`read_for_tables`: only what Table I, the
+    metrics and, with ``for_plots``, the plots use).
 
     Raises
     ------
@@ -311,7 +318,7 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
     from groundstation.core.metrics import table_one
 
     if not isinstance(log, FlightLog):
-        log = read_log(log)
+        log = read_for_tables(log, for_plots=for_plots)
     notes: list[str] = [log.note] if log.note else []
     t0, t_end, t0_source = transport_window(log)
     xi1_d, xi2_d, target_source = targets_from_log(log, t0)
@@ -342,12 +349,13 @@ def flight_tables(log: FlightLog | str | Path) -> ReplayResult:
 
 def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, rows: Vec) -> Vec:
     """``rows`` (one per message of ``topic``) in the window, interpolated onto ``t``."""
-    times = log.topic(topic).times(t0)
-    sel = _window(log.topic(topic).log_time_ns, t0, t_end)
+    tl = log.topic(topic)
+    sel = _span(tl.log_time_ns, t0, t_end)
     width = int(np.prod(rows.shape[1:])) if rows.ndim > 1 else 1
-    if not np.any(sel):  # a flight that ended before any message of the window
+    tt = (tl.log_time_ns[sel] - t0).astype(np.float64) * 1e-9
+    if tt.size == 0:  # a flight that ended before any message of the window
         return np.full((len(t), width), np.nan)
-    tt, vv = _finite_rows(times[sel], rows[sel].reshape(int(sel.sum()), width))
+    tt, vv = _finite_rows(tt, rows[sel].reshape(len(tt), width))
     if len(tt) == 0:
         return np.full((len(t), width), np.nan)
     return _interp_rows(t, tt, vv)
@@ -375,11 +383,11 @@ def _flight_metrics(
     tilt = np.full((n, 2), np.nan)
     thrust = np.full((n, 2), np.nan)
     if len(outputs):
-        sp = [m.get("setpoints") or [{}, {}] for m in outputs.messages]
-        per = np.array(
+        per = np.column_stack(
             [
-                [_num(x[i].get(k)) for i in (0, 1) for k in ("tilt_deg", "thrust_normalised")]
-                for x in sp
+                _column(outputs.field(f"setpoints.{i}.{k}"), len(outputs))
+                for i in (0, 1)
+                for k in ("tilt_deg", "thrust_normalised")
             ]
         )
         topic = logschema.CONTROL_OUTPUT_TOPIC
@@ -405,11 +413,72 @@ def _flight_metrics(
     )
 
 
-def _num(x: Any) -> float:
+def _column(a: Vec, n: int) -> Vec:
+    """A scalar field as an ``(n,)`` column (NaN where it is not one number)."""
+    return a if a.ndim == 1 and len(a) == n else np.full(n, np.nan)
+
+
+#: What Table I and the transport metrics read, per topic (the streaming read keeps only these).
+TABLE_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.VEHICLE_TELEMETRY_TOPICS[0]: ("position",),
+    logschema.VEHICLE_TELEMETRY_TOPICS[1]: ("position",),
+    logschema.SWING_TOPIC: ("swing_angle",),
+    logschema.CONTROL_INPUT_TOPIC: ("xi1_d", "xi2_d"),
+    logschema.CONTROL_OUTPUT_TOPIC: (
+        "thrust_vectors",
+        "setpoints.0.tilt_deg",
+        "setpoints.0.thrust_normalised",
+        "setpoints.1.tilt_deg",
+        "setpoints.1.thrust_normalised",
+    ),
+    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions", "t_sim_s"),
+}
+
+
+#: Read only for a log without vehicle telemetry or swing samples (Table I's fallbacks).
+FALLBACK_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.CONTROL_INPUT_TOPIC: ("xi1", "xi2", "swing_angle"),
+}
+#: What the plots and the comparison figures read beyond :data:`TABLE_FIELDS`.
+PLOT_FIELDS: dict[str, tuple[str, ...]] = {
+    logschema.CONTROL_OUTPUT_TOPIC: ("omega_hat", "Phi_hat", "error"),
+    logschema.CONTROL_TIMING_TOPIC: ("period_s", "compute_s"),
+    logschema.TRUTH_TOPIC: ("cargo_position",),
+}
+
+
+def _projected(log: FlightLog) -> bool:
+    """Whether ``log`` is a column read (:func:`read_for_tables`): messages not kept."""
+    return any(t.columns and not t.messages and len(t.log_time_ns) for t in log.topics.values())
+
+
+def read_for_tables(path: str | Path, *, for_plots: bool = False) -> FlightLog:
+    """The log with what :func:`flight_tables` (and with ``for_plots`` the plots) need, in
+    bounded memory.
+
+    The streaming column read (:func:`~groundstation.flightlog.columns.read_columns`);
+    a truncated or damaged file falls back to :func:`read_log`, which recovers what it can.
+    """
+    from groundstation.flightlog.columns import ColumnsUnavailableError, read_columns
+
+    def merged(*extras: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+        fields = dict(TABLE_FIELDS)
+        for extra in extras:
+            for topic, names in extra.items():
+                fields[topic] = fields.get(topic, ()) + names
+        return fields
+
+    wanted = [PLOT_FIELDS] if for_plots else []
     try:
-        return float(x)
-    except (TypeError, ValueError):
-        return float("nan")
+        log = read_columns(path, merged(*wanted))
+        needs_fallback = not all(
+            log.has(t) for t in (*logschema.VEHICLE_TELEMETRY_TOPICS, logschema.SWING_TOPIC)
+        )
+        if needs_fallback:  # rare: read again with the control inputs' positions and swing
+            log = read_columns(path, merged(*wanted, FALLBACK_FIELDS))
+        return log
+    except ColumnsUnavailableError:
+        return read_log(path)
 
 
 # --------------------------------------------------------------------------- re-run
@@ -492,6 +561,8 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     from groundstation.missions import load_mission_text
 
     flight = log if isinstance(log, FlightLog) else read_log(log)
+    if _projected(flight):  # a column read (flight_tables of a path): the whole log is needed
+        flight = read_log(flight.path)
     info = flight.info
     text = info.get("mission_toml") or ""
     if not text:
