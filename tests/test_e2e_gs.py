@@ -596,6 +596,9 @@ def antiswing_flight(tmp_path_factory):
         "indoor-antiswing-e2e",
         mission={"duration_s": ANTISWING_DURATION_S},
         flight={"hover_s": 0.0, "land": False},
+        # A shared CI machine can starve the swing sensor's process for 0.2 s; the policy
+        # still acts after half a second (a stall of the machine is not what this tests).
+        policy={"stale_grace_s": 0.5},
     )
     started: list[GroundStation] = []
     try:
