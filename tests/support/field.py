@@ -382,6 +382,11 @@ class Field:
                 "bind_host": topo.station_host(i),
             }
         emulator["truth"] = {"enabled": False}
+        if "frames" not in raw:
+            # Each emulated vehicle reports in its own local frame: what align would measure.
+            from sim_bridge.stack import emulated_frames
+
+            raw["frames"] = {"vehicles": [f.as_table() for f in emulated_frames(raw)]}
         self.mission_path.write_text(dump_toml(raw))
         read_toml(self.mission_path)
 
