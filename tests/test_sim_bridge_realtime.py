@@ -26,6 +26,8 @@ pytestmark = pytest.mark.timeout(90)
 
 @pytest.mark.parametrize("factor", [1.0, 2.0])
 def test_paced_against_the_clock(factor: float) -> None:
+    # The compiled kernel loads (or compiles) on a process's first steps: not pacing's time.
+    World().advance(0.002)
     world = World()
     world.reset(((-0.68, 0.0, 2.0), (0.68, 0.0, 2.0)))
     cfg = EmulatorConfig.from_dict({"imu": {"enabled": False}, "truth": {"enabled": False}})
