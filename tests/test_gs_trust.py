@@ -343,7 +343,7 @@ def test_link_monitor_logs_changes_records_health_and_feeds_the_policy():
                 True,
                 0,
             )
-            self.status, self.status_t = None, 0.0
+            self.status, self.status_t, self.died_t = None, 0.0, None
 
     class Routers:
         def __init__(self):
@@ -389,5 +389,9 @@ def test_link_monitor_logs_changes_records_health_and_feeds_the_policy():
         PolicyAction.HOVER, "link degraded: vehicle 1 link: downlink loses 25 % (limit 10 %)"
     )  # fmt: skip
     assert mon.tripped(1, now) and not mon.tripped(0, now)
+    # A ground router found dead: its vehicle is held for a lost link, whatever the
+    # vehicle's router has said yet (its report comes only over the new ground router).
+    routers.routers[0].died_t = now
+    assert mon.tripped(0, now + 0.5) and not mon.tripped(0, now + 60)
     assert records[0][0] == "/link/health" and records[0][1]["signing"] == "on"
     assert "mqtt INSECURE" in mon.summary() and "v1 loss↓25.0%" in mon.summary()

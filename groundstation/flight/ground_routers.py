@@ -113,6 +113,8 @@ class GroundRouter:
         self.status: dict[str, Any] | None = None
         self.status_t = 0.0
         self._status_mtime = 0.0
+        #: When the supervisor last found it dead (monotonic): its vehicle's link was lost then.
+        self.died_t: float | None = None
 
     @property
     def index(self) -> int:
@@ -325,6 +327,7 @@ class GroundRouters:
 
     async def _restart(self, r: GroundRouter) -> None:
         i = r.index
+        r.died_t = time.monotonic()
         self.events.append(
             RouterEvent(
                 time.monotonic(),

@@ -182,7 +182,16 @@ class LinkMonitor:
         return self.policy.link_degraded, f"link degraded: {self._degraded}"
 
     def tripped(self, index: int, now: float) -> bool:
-        """Whether vehicle ``index``'s router reports its watchdog holding the vehicle."""
+        """Whether vehicle ``index`` is held because its link was lost.
+
+        Its router reports its watchdog holding it, or its ground router died lately:
+        then no setpoint reached it, and the hold may show in its heartbeat before
+        the router's report of the trip arrives over the new ground router.
+        """
+        if self.routers is not None:
+            died = self.routers.routers[index].died_t
+            if died is not None and now - died <= TRIP_TEXT_S:
+                return True
         h = self.health[index]
         if h.watchdog_state in (2, 3):  # tripped, locked
             return True
