@@ -142,3 +142,42 @@ def test_solve_frames_refuses_untrustworthy_readings(kw, why):
     placed = (np.zeros(3), np.array([1.6, 0.0, 0.0]))
     with pytest.raises(AlignError, match=why):
         solve_frames(Placement(placed, (0.0, 0.0)), [_reading([0, 0, 0], 0.0, **kw)] * 2)
+
+
+def test_a_known_spacing_defines_the_world_from_the_placement():
+    """Vehicles surveyed only by a tape measure: the world is the placement's, rigidly."""
+    from groundstation.flight.align import solve_frames, spacing_placement
+
+    rng = np.random.default_rng(7)
+    # Where they really stand (a world nobody surveyed), and their own local frames.
+    p1 = np.array([2.0, -1.0, 0.0])
+    bearing = 35.0  # of the line vehicle 1 -> vehicle 2 in that world
+    d = 1.6
+    p2 = p1 + d * np.array([math.cos(math.radians(bearing)), math.sin(math.radians(bearing)), 0])
+    true_headings = (bearing + 10.0, bearing - 20.0)
+    truth = [
+        LocalFrame(tuple(rng.uniform(-1, 1, 3)), float(rng.uniform(-180, 180))) for _ in range(2)
+    ]
+    readings = [
+        _reading(f.position_to_local(p), math.degrees(f.yaw_to_local(math.radians(h))))
+        for f, p, h in zip(truth, (p1, p2), true_headings, strict=True)
+    ]
+    frames = solve_frames(spacing_placement(d, (10.0, -20.0), height_m=0.0), readings)
+    # Each vehicle is where the placement says, and both frames differ from the truth by one
+    # rotation about up (-bearing) and one translation: the two vehicles share one world.
+    for f, r, want in zip(frames, readings, ([0, 0, 0], [d, 0, 0]), strict=True):
+        np.testing.assert_allclose(f.position_to_world(r.position), want, atol=1e-9)
+    for f, t in zip(frames, truth, strict=True):
+        assert math.remainder(f.yaw_deg - t.yaw_deg + bearing, 360.0) == pytest.approx(0, abs=1e-9)
+    probe = rng.uniform(-3, 3, 3)  # one world point, seen through both vehicles' frames
+    pairs = zip(frames, truth, strict=True)
+    seen = [f.position_to_world(t.position_to_local(probe)) for f, t in pairs]
+    np.testing.assert_allclose(seen[0], seen[1], atol=1e-9)
+
+
+@pytest.mark.parametrize("spacing", [0.0, -1.0, math.nan, math.inf])
+def test_a_spacing_must_be_a_positive_distance(spacing):
+    from groundstation.flight.align import AlignError, spacing_placement
+
+    with pytest.raises(AlignError, match="positive distance"):
+        spacing_placement(spacing)

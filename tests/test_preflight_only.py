@@ -127,6 +127,41 @@ def test_align_measures_the_emulated_frames(stack, tmp_path):
     assert rc == 0 and doc["outcome"] == "preflight_passed", err
 
 
+def test_align_with_a_known_spacing_puts_both_vehicles_in_one_world(stack, tmp_path):
+    """``--spacing``: the world is the placement's, and it is one rigid world for both."""
+    import math
+
+    import numpy as np
+
+    from groundstation.flight.frames_config import read_frames
+    from sim_bridge.stack import emulated_frames
+
+    raw = read_toml(stack.mission_path)
+    xi1, xi2 = (np.array(raw["start"][k], float) for k in ("xi1", "xi2"))
+    d = float(np.linalg.norm((xi2 - xi1)[:2]))
+    bearing = math.degrees(math.atan2(*(xi2 - xi1)[1::-1]))
+    heading = [f"{h - bearing:.4f}" for h in raw["start"]["yaw_deg"]]
+    out = tmp_path / "frames.toml"
+    p = _align(
+        stack.mission_path, "--spacing", f"{d:.4f}", "--headings-deg", *heading,
+        "--height", str(xi1[2]), "--out", str(out), "--seconds", "1",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "the world is the placement's" in p.stdout
+    aligned = read_frames({"frames": {"calibration": str(out)}})
+    truth = emulated_frames(raw)
+    # Any point of the emulator's world, seen through each vehicle's local frame, lands on
+    # one point of the aligned world: vehicle 1 at its origin, vehicle 2 on its x axis.
+    for probe in (xi1, xi2, np.array([3.0, -2.0, 0.5])):
+        pairs = zip(aligned, truth, strict=True)
+        seen = [a.position_to_world(t.position_to_local(probe)) for a, t in pairs]
+        np.testing.assert_allclose(seen[0], seen[1], atol=0.05)
+    v1 = aligned[0].position_to_world(truth[0].position_to_local(xi1))
+    v2 = aligned[1].position_to_world(truth[1].position_to_local(xi2))
+    np.testing.assert_allclose(v1, [0, 0, xi1[2]], atol=0.05)
+    np.testing.assert_allclose(v2, [d, 0, xi2[2]], atol=0.05)
+
+
 def test_align_refuses_a_placement_the_cables_do_not_allow(stack, tmp_path):
     out = tmp_path / "frames.toml"
     p = _align(stack.mission_path, "--positions", "0,0,0", "9,0,0", "--out", str(out))

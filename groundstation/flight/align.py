@@ -9,6 +9,11 @@ that maps what it reports onto where it stands::
     yaw    = placed heading - reported heading
     origin = placed position - Rz(yaw) @ reported position
 
+Without surveyed positions, ``--spacing D`` defines the world by the placement
+itself (:func:`spacing_placement`): its origin under vehicle 1 at ``--height``, its x
+axis from vehicle 1 to vehicle 2, which stands D m away; write the mission in that
+world. Headings are then measured from the line joining the vehicles.
+
 It writes the calibration file for the mission's ``[frames] calibration = "..."`` and
 refuses (exit 1, nothing written) when the placement is one the cables do not allow
 (``|xi2 - xi1|`` outside ``(|l1 - l2|, l1 + l2)``), or the vehicles are not still,
@@ -44,6 +49,7 @@ __all__ = [
     "MAX_SPREAD_M",
     "MAX_TILT_DEG",
     "check_placement",
+    "spacing_placement",
     "solve_frames",
     "add_arguments",
     "run",
@@ -80,6 +86,29 @@ class VehicleReading:
     speed_mps: float
     tilt_deg: float
     samples: int
+
+
+def spacing_placement(
+    spacing_m: float, headings_deg: tuple[float, float] = (0.0, 0.0), height_m: float = 0.0
+) -> Placement:
+    """The placement that defines the world: vehicle 1 at its origin, vehicle 2 on its x axis.
+
+    Parameters
+    ----------
+    spacing_m
+        How far apart the vehicles stand (m, > 0; a tape measure between their centres).
+    headings_deg
+        Which way each faces, from the line vehicle 1 -> vehicle 2 (deg, counter-clockwise
+        seen from above).
+    height_m
+        Both vehicles' height in the world (m; 0 on the floor that is the world's z = 0).
+    """
+    if not (math.isfinite(spacing_m) and spacing_m > 0.0):
+        raise AlignError(f"the spacing must be a positive distance in metres, got {spacing_m!r}")
+    return Placement(
+        (np.array([0.0, 0.0, height_m]), np.array([spacing_m, 0.0, height_m])),
+        (float(headings_deg[0]), float(headings_deg[1])),
+    )
 
 
 def check_placement(mission: Mission, placement: Placement) -> None:
@@ -205,7 +234,8 @@ def _finite(text: str) -> float:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``groundstation align``."""
     parser.add_argument("mission", help="built-in mission name or a TOML file (its [links])")
-    parser.add_argument(
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
         "--positions",
         nargs=2,
         type=_vec3,
@@ -213,12 +243,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="where vehicle 1 and vehicle 2 stand in the world, ENU m "
         "(default: the mission's [start] xi1, xi2)",
     )
+    where.add_argument(
+        "--spacing",
+        type=_finite,
+        metavar="M",
+        help="no surveyed positions: the vehicles stand M m apart, and the world is theirs "
+        "(origin under vehicle 1, x axis towards vehicle 2, headings from that axis)",
+    )
     parser.add_argument(
         "--headings-deg",
         nargs=2,
         type=_finite,
         metavar="DEG",
-        help="which way each faces, ENU deg from the world x axis (default: start.yaw_deg)",
+        help="which way each faces, ENU deg from the world x axis (default: start.yaw_deg; "
+        "with --spacing: 0 0, both facing along the line from vehicle 1 to vehicle 2)",
+    )
+    parser.add_argument(
+        "--height",
+        type=_finite,
+        default=0.0,
+        metavar="M",
+        help="with --spacing: both vehicles' height in that world (default 0: on its floor)",
     )
     parser.add_argument(
         "--seconds", type=_finite, default=2.0, help="how long to average (default 2)"
@@ -244,13 +289,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"groundstation align: {e}", file=sys.stderr)
         return 2
     start = mission.start
-    placement = Placement(
-        tuple(args.positions) if args.positions else (start.xi1, start.xi2),
-        tuple(args.headings_deg) if args.headings_deg else start.yaw_deg,
-    )
     if not 0.2 <= args.seconds <= 60.0:
         print("groundstation align: --seconds must be within [0.2, 60]", file=sys.stderr)
         return 2
+    if args.spacing is not None:
+        try:
+            placement = spacing_placement(
+                args.spacing, tuple(args.headings_deg or (0.0, 0.0)), args.height
+            )
+        except AlignError as e:
+            print(f"groundstation align: --spacing: {e}", file=sys.stderr)
+            return 2
+    else:
+        placement = Placement(
+            tuple(args.positions) if args.positions else (start.xi1, start.xi2),
+            tuple(args.headings_deg) if args.headings_deg else start.yaw_deg,
+        )
     out = (
         Path(args.out)
         if args.out
@@ -283,6 +337,12 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"vehicle {i + 1}: local origin {[round(c, 3) for c in f.origin]} m, "
             f"yaw {f.yaw_deg:.2f} deg"
+        )
+    if args.spacing is not None:
+        p1, p2 = placement.positions
+        print(
+            f"the world is the placement's: vehicle 1 at {[round(c, 3) for c in p1]}, vehicle 2 "
+            f"at {[round(c, 3) for c in p2]} m; give the mission's positions in it"
         )
     print(f"wrote {out}; in the mission: [frames] calibration = {str(out)!r}")
     return 0
