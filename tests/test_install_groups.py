@@ -8,6 +8,8 @@ package imports, and what the machine must not carry is absent (the cargo Pi has
 numpy, scipy, matplotlib or MAVSDK). ``swing-sensor`` and ``onboard`` are also checked on
 Python 3.10 (the companion computer's Ubuntu 22.04 / JetPack 6) when an interpreter is
 found (``TWINLIFT_PY310``, ``python3.10`` on PATH, or pyenv's), else skipped saying so.
+The two daemons' venvs are made by their own installer (``install-service --root``), as on
+the Pi and the companion computer, so its venv path is what these tests run.
 
 Slow (a few minutes on first run, mostly the ground station's numeric wheels): marked
 ``install``; ``-m "not install"`` leaves them out, ``TWINLIFT_SKIP_INSTALL_TESTS=1`` too.
@@ -98,6 +100,21 @@ def _venv(python: str, where: Path, wheel: Path, group: str) -> Path:
     return py
 
 
+def _installed(python: str, root: Path, wheel: Path, group: str) -> Path:
+    """``SCRIPT install-service`` creates the daemon's venv (staged below ``root``)."""
+    script = GROUPS[group][0]
+    argv = [
+        str(Path(sys.executable).parent / script), "install-service", "--root", str(root),
+        "--source", str(wheel), "--python", python,
+    ]  # fmt: skip
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr[-3000:]
+    (unit,) = (root / "etc/systemd/system").glob("*.service")
+    assert f"ExecStart=/opt/twinlift/.venv/bin/{script} " in unit.read_text()
+    assert list((root / "etc/twinlift").glob("*.toml")), "no config written"
+    return root / "opt/twinlift/.venv/bin/python"
+
+
 def _check(py: Path, group: str) -> None:
     script, package, absent = GROUPS[group]
     exe = py.parent / script
@@ -151,7 +168,10 @@ def _subcommands(exe: Path) -> list[str]:
 
 @pytest.mark.parametrize("group", list(GROUPS))
 def test_group_alone_runs_its_cli(group, wheel, tmp_path):
-    py = _venv(sys.executable, tmp_path / "venv", wheel, group)
+    if group in LEAN:
+        py = _installed(sys.executable, tmp_path / "root", wheel, group)
+    else:
+        py = _venv(sys.executable, tmp_path / "venv", wheel, group)
     _check(py, group)
     exe = py.parent / GROUPS[group][0]
     for name in _subcommands(exe):
@@ -164,7 +184,7 @@ def test_lean_group_on_python_310(group, wheel, tmp_path):
     py310 = _py310()
     if py310 is None:
         pytest.skip("no Python 3.10 interpreter here (set TWINLIFT_PY310): 3.10 path not checked")
-    py = _venv(py310, tmp_path / "venv", wheel, group)
+    py = _installed(py310, tmp_path / "root", wheel, group)
     v = subprocess.run(
         [str(py), "-c", "import sys; print(sys.version_info[:2])"],
         text=True,
