@@ -10,8 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
-__all__ = ["Phase", "EventKind", "Outcome", "FlightState"]
+if TYPE_CHECKING:
+    from groundstation.flight.config import AbortAction, PolicyAction
+
+__all__ = ["Phase", "EventKind", "Outcome", "FlightState", "StopFlight"]
 
 
 class Phase(StrEnum):
@@ -76,3 +80,24 @@ class FlightState:
         """Ask the flight to end safely (the first reason wins)."""
         if not self.stop_requested:
             self.stop_requested = reason
+
+
+class StopFlight(Exception):  # noqa: N818 - control flow, not an error
+    """End the flying phases now: an operator stop, a fault or the policy.
+
+    Attributes
+    ----------
+    kind
+        ``abort`` (ends in ``action``), ``hover`` (ends in the autopilots' hold) or
+        ``resume`` (the sequencer holds, then resumes: :mod:`~.recovery`).
+    action
+        What both vehicles are commanded to.
+    reason
+        Why, for the log and the flight's result.
+    """
+
+    def __init__(self, kind: PolicyAction, action: AbortAction, reason: str) -> None:
+        super().__init__(reason)
+        self.kind = kind
+        self.action = action
+        self.reason = reason

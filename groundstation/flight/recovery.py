@@ -26,27 +26,17 @@ from numpy.typing import NDArray
 
 from groundstation.errors import TwinLiftError
 from groundstation.flight.config import AbortAction, FlightConfig, PolicyAction
-from groundstation.flight.phases import EventKind, FlightState, Phase
+from groundstation.flight.phases import EventKind, FlightState, Phase, StopFlight
 from groundstation.flight.vehicle_link import LandedState, StateSample, VehicleStatus
 from groundstation.flight.vehicle_watch import Expectations
 from twinlift.px4 import FlightMode
 
-__all__ = ["RecoverableFlight", "RecoveryFailed", "recover"]
+__all__ = ["RecoverableFlight", "recover"]
 
 Vec = NDArray[np.float64]
 
 #: How long the vehicles may take to be back in OFFBOARD once asked.
 OFFBOARD_WAIT_S = 5.0
-
-
-class RecoveryFailed(Exception):  # noqa: N818 - control flow: the sequencer makes a StopFlight
-    """The flight cannot resume; ``kind``/``action``/``reason`` as a StopFlight's."""
-
-    def __init__(self, kind: PolicyAction, action: AbortAction, reason: str) -> None:
-        super().__init__(reason)
-        self.kind = kind
-        self.action = action
-        self.reason = reason
 
 
 class _Vehicle(Protocol):
@@ -133,7 +123,7 @@ async def recover(flight: RecoverableFlight, reason: str) -> float:
 
     Raises
     ------
-    RecoveryFailed
+    StopFlight
         The links did not come back in time, OFFBOARD was refused, or the operator
         stopped the flight meanwhile.
     """
@@ -206,7 +196,7 @@ async def _wait_for_links(flight: RecoverableFlight, t0: float, reason: str) -> 
         else:
             fresh_since = None
         if now > deadline:
-            raise RecoveryFailed(
+            raise StopFlight(
                 PolicyAction.ABORT,
                 policy.abort_action,
                 f"{reason}; links not back within policy.resume_timeout_s "
@@ -223,7 +213,7 @@ async def _offboard(flight: RecoverableFlight, vehicles: Sequence[_Vehicle], rea
             _check(flight)
             if time.monotonic() > deadline:
                 modes = [v.status.flight_mode.name for v in vehicles]
-                raise RecoveryFailed(
+                raise StopFlight(
                     PolicyAction.HOVER,
                     AbortAction.HOLD,
                     f"{reason}; OFFBOARD refused after the link came back (modes {modes}; "
@@ -247,11 +237,9 @@ def _check(flight: RecoverableFlight) -> None:
     """The sequencer's checks; anything they raise ends the recovery (no nested one)."""
     try:
         flight.check()
-    except RecoveryFailed:
+    except StopFlight as e:  # as it says, but never a resume
+        if e.kind is PolicyAction.RESUME:
+            raise StopFlight(PolicyAction.HOVER, AbortAction.HOLD, e.reason) from e
         raise
-    except Exception as e:  # a StopFlight: re-raised as what it says, but never a resume
-        kind = getattr(e, "kind", PolicyAction.ABORT)
-        action = getattr(e, "action", flight.config.policy.abort_action)
-        if kind is PolicyAction.RESUME:
-            kind, action = PolicyAction.HOVER, AbortAction.HOLD
-        raise RecoveryFailed(kind, action, str(e)) from e
+    except Exception as e:
+        raise StopFlight(PolicyAction.ABORT, flight.config.policy.abort_action, str(e)) from e

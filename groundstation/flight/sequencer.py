@@ -42,10 +42,10 @@ from groundstation.core.references import Hold, PlannedReference, Reference
 from groundstation.errors import MissionError, TwinLiftError
 from groundstation.flight.config import AbortAction, FlightConfig, PolicyAction, TakeoffMode
 from groundstation.flight.loop import TickResult
-from groundstation.flight.phases import EventKind, FlightState, Phase
+from groundstation.flight.phases import EventKind, FlightState, Phase, StopFlight
 from groundstation.flight.plausibility import Implausible
 from groundstation.flight.preflight import EventLog, PreflightReport
-from groundstation.flight.recovery import RecoveryFailed, recover
+from groundstation.flight.recovery import recover
 from groundstation.flight.transport import PreparedTransport, ReferencePlanner, TransportPlan
 from groundstation.flight.vehicle_link import (
     LandedState,
@@ -73,26 +73,6 @@ Vec = NDArray[np.float64]
 LEAVE_OFFBOARD_S = 2.5
 #: Longest the transport's reference may take to plan (and design) at the transport's start.
 PLAN_TIMEOUT_S = 30.0
-
-
-class StopFlight(Exception):  # noqa: N818 - control flow, not an error
-    """End the flying phases now: an operator stop, a fault or the policy.
-
-    Attributes
-    ----------
-    kind
-        ``abort`` (ends in ``action``) or ``hover`` (ends in the autopilots' hold).
-    action
-        What both vehicles are commanded to.
-    reason
-        Why, for the log and the flight's result.
-    """
-
-    def __init__(self, kind: PolicyAction, action: AbortAction, reason: str) -> None:
-        super().__init__(reason)
-        self.kind = kind
-        self.action = action
-        self.reason = reason
 
 
 class FlightVehicle(Protocol):
@@ -327,8 +307,6 @@ class PhaseSequencer:
             self._recovering = True
             try:
                 return await recover(self, stop.reason)
-            except RecoveryFailed as failed:
-                raise StopFlight(failed.kind, failed.action, failed.reason) from None
             finally:
                 self._recovering = False
 
