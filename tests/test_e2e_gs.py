@@ -16,7 +16,6 @@ import json
 import math
 import os
 import re
-import select
 import signal
 import socket
 import subprocess
@@ -32,7 +31,8 @@ import pytest
 from groundstation.flightlog.replay import RERUN_TOLERANCE_N
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+from support.field import ModeObserver  # noqa: E402
 
 from groundstation.flightlog.reader import channel_rates, iter_messages, read_log  # noqa: E402
 from groundstation.flightlog.schema import expected_rates  # noqa: E402
@@ -77,83 +77,6 @@ def two_free_ports() -> tuple[int, int]:
                 continue
         return p, p + 1
     raise RuntimeError("no two consecutive free UDP ports")
-
-
-class ModeObserver:
-    """Listens on the routers' mirror ports; records each vehicle's PX4 mode from its heartbeats."""
-
-    def __init__(self, ports: tuple[int, int]) -> None:
-        self.socks = []
-        for p in ports:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            s.bind(("127.0.0.1", p))
-            s.setblocking(False)
-            self.socks.append(s)
-        self.parsers = [mav.MAVLink(None) for _ in ports]
-        for parser in self.parsers:
-            parser.robust_parsing = True
-        # sysid -> list of (monotonic time, main mode, armed)
-        self.modes: dict[int, list[tuple[float, int, bool]]] = {1: [], 2: []}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> ModeObserver:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        for s in self.socks:
-            s.close()
-
-    def _run(self) -> None:
-        parsers = dict(zip(self.socks, self.parsers, strict=True))
-        while not self._stop.is_set():
-            ready, _, _ = select.select(self.socks, [], [], 0.05)
-            for s in ready:
-                while True:  # everything queued, so the newest heartbeat is never behind
-                    try:
-                        data = s.recv(65536)
-                    except (BlockingIOError, OSError):
-                        break
-                    self._parse(parsers[s], data, time.monotonic())
-
-    def _parse(self, parser, data: bytes, now: float) -> None:
-        for msg in parser.parse_buffer(data) or []:
-            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                sysid = msg.get_srcSystem()
-                if sysid in self.modes:
-                    main = (msg.custom_mode >> 16) & 0xFF
-                    armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-                    self.modes[sysid].append((now, main, armed))
-
-    def main_mode(self, sysid: int) -> int | None:
-        m = self.modes[sysid]
-        return m[-1][1] if m else None
-
-    def both(self, pred) -> bool:
-        return all(self.main_mode(s) is not None and pred(self.main_mode(s)) for s in (1, 2))
-
-    def wait(self, pred, timeout: float, what: str, gs: GroundStation | None = None) -> float:
-        deadline = time.monotonic() + timeout
-        while not self.both(pred):
-            if time.monotonic() > deadline:
-                raise AssertionError(f"{what}: not within {timeout} s; modes {self.last()}")
-            if gs is not None and gs.proc.poll() is not None:
-                raise AssertionError(f"{what}: the ground station exited first:\n{gs.tail()}")
-            time.sleep(0.01)
-        return time.monotonic()
-
-    def first_time(self, sysid: int, pred, after: float) -> float | None:
-        for t, main, _armed in self.modes[sysid]:
-            if t >= after and pred(main):
-                return t
-        return None
-
-    def last(self) -> dict[int, Any]:
-        return {s: (m[-1] if m else None) for s, m in self.modes.items()}
 
 
 class GroundStation:
@@ -501,15 +424,15 @@ def _fault_mission(tmp: Path, name: str, **policy) -> Path:
 def test_stalled_ground_station_puts_both_vehicles_into_failsafe(procs, tmp_path):
     ports = two_free_ports()
     mission = _fault_mission(tmp_path, "stall-e2e")
-    with ModeObserver(ports) as obs:
+    with ModeObserver(ports, ["127.0.0.1", "127.0.0.1"]) as obs:
         gs = _sim(procs, tmp_path, mission, "--mirror-base-port", str(ports[0]))
-        t_off = obs.wait(lambda m: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
+        t_off = obs.wait(lambda m, _s: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
         while time.monotonic() < t_off + 1.0:  # the ground station is in its transport by now
             time.sleep(0.05)
         t_stop = time.monotonic()
         os.kill(gs.proc.pid, signal.SIGSTOP)
         try:
-            t_safe = obs.wait(lambda m: m != OFFBOARD_MAIN, 5, "failsafe after SIGSTOP")
+            t_safe = obs.wait(lambda m, _s: m != OFFBOARD_MAIN, 5, "failsafe after SIGSTOP")
         finally:
             os.kill(gs.proc.pid, signal.SIGCONT)
         print(f"failsafe {t_safe - t_stop:.3f} s after SIGSTOP; modes {obs.last()}")
@@ -533,12 +456,14 @@ def test_stalled_ground_station_puts_both_vehicles_into_failsafe(procs, tmp_path
 def test_dead_swing_sensor_triggers_the_mission_policy(procs, tmp_path):
     ports = two_free_ports()
     mission = _fault_mission(tmp_path, "deadsensor-e2e", stale_swing="hover")
-    with ModeObserver(ports) as obs:
+    with ModeObserver(ports, ["127.0.0.1", "127.0.0.1"]) as obs:
         gs = _sim(procs, tmp_path, mission, "--mirror-base-port", str(ports[0]))
         pid = int(gs.wait_stderr(r"swing-sensor (\d+);", 90).group(1))
-        obs.wait(lambda m: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
+        obs.wait(lambda m, _s: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
         os.kill(pid, signal.SIGKILL)
-        obs.wait(lambda m: m == 4, 5, "both vehicles holding (AUTO.LOITER) after the sensor died")
+        obs.wait(
+            lambda m, _s: m == 4, 5, "both vehicles holding (AUTO.LOITER) after the sensor died"
+        )
         assert gs.finish(60) == 1, gs.tail()
     doc = gs.json()
     assert doc["outcome"] == "hover" and doc["reason"] == "policy: stale swing sensor", doc
@@ -551,13 +476,13 @@ def test_dead_swing_sensor_triggers_the_mission_policy(procs, tmp_path):
 def test_ctrl_c_mid_flight_lands_and_closes_the_log(procs, tmp_path):
     ports = two_free_ports()
     mission = _fault_mission(tmp_path, "ctrlc-e2e")
-    with ModeObserver(ports) as obs:
+    with ModeObserver(ports, ["127.0.0.1", "127.0.0.1"]) as obs:
         gs = _sim(procs, tmp_path, mission, "--mirror-base-port", str(ports[0]))
-        t_off = obs.wait(lambda m: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
+        t_off = obs.wait(lambda m, _s: m == OFFBOARD_MAIN, 90, "both vehicles in OFFBOARD", gs)
         while time.monotonic() < t_off + 1.0:  # well into the transport
             time.sleep(0.05)
         os.kill(gs.proc.pid, signal.SIGINT)
-        obs.wait(lambda m: m == 4, 5, "both vehicles landing after Ctrl-C")
+        obs.wait(lambda m, _s: m == 4, 5, "both vehicles landing after Ctrl-C")
         assert gs.finish(60) == 1, gs.tail()
     doc = gs.json()
     assert doc["outcome"] == "aborted" and doc["reason"] == "operator stop (SIGINT)", doc

@@ -483,6 +483,8 @@ class ModeObserver:
         self.socks = []
         for host, p in zip(hosts, ports, strict=True):
             s = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
+            # Room for every heartbeat queued while the test thread is busy.
+            s.setsockopt(socket_mod.SOL_SOCKET, socket_mod.SO_RCVBUF, 1 << 20)
             s.bind((host, p))
             s.setblocking(False)
             self.socks.append(s)
@@ -530,8 +532,20 @@ class ModeObserver:
         m = self.modes[sysid]
         return (m[-1][1], m[-1][2]) if m else None
 
-    def wait(self, pred: Callable[[int, int], bool], timeout: float, what: str) -> float:
-        """Wait until ``pred(main, sub)`` holds for both vehicles; the time it did."""
+    def main_mode(self, sysid: int) -> int | None:
+        m = self.mode(sysid)
+        return m[0] if m else None
+
+    def last(self) -> dict[int, tuple[float, int, int, bool] | None]:
+        return {s: (m[-1] if m else None) for s, m in self.modes.items()}
+
+    def wait(
+        self, pred: Callable[[int, int], bool], timeout: float, what: str, station: Any = None
+    ) -> float:
+        """Wait until ``pred(main, sub)`` holds for both vehicles; the time it did.
+
+        ``station`` (with ``proc`` and ``tail()``): fail at once if it exits first.
+        """
         deadline = time.monotonic() + timeout
         while True:
             modes = [self.mode(s) for s in (1, 2)]
@@ -539,6 +553,8 @@ class ModeObserver:
                 return time.monotonic()
             if time.monotonic() > deadline:
                 raise AssertionError(f"{what}: not within {timeout} s; modes {modes}")
+            if station is not None and station.proc.poll() is not None:
+                raise AssertionError(f"{what}: the ground station exited first:\n{station.tail()}")
             time.sleep(0.01)
 
     def seen(self, sysid: int, pred: Callable[[int, int], bool], after: float) -> bool:
