@@ -213,6 +213,29 @@ def test_one_setpoint_per_call_and_no_resend(two_fakes):
     asyncio.run(main())
 
 
+def test_the_streams_the_station_never_reads_are_turned_off(two_fakes):
+    """ODOMETRY, ATTITUDE and GLOBAL_POSITION_INT: SET_MESSAGE_INTERVAL -1 to each vehicle."""
+    from groundstation.flight.vehicle_link import UNUSED_STREAMS
+
+    ports, fakes = two_fakes
+
+    def silenced(f):
+        return {int(p[0]) for c, p in f.command_params if c == 511 and p[1] == -1.0}
+
+    async def main():
+        async with VehicleLinks(_urls(ports), (1, 2), timeout_s=10):
+            await _wait(lambda: all(silenced(f) == set(UNUSED_STREAMS) for f in fakes))
+
+    asyncio.run(main())
+    assert set(UNUSED_STREAMS) == {
+        mav.MAVLINK_MSG_ID_ODOMETRY, mav.MAVLINK_MSG_ID_ATTITUDE,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    }  # fmt: skip
+    # The streams it reads are asked for, never turned off.
+    read = {mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}
+    assert not any(silenced(f) & read for f in fakes)
+
+
 def test_commands_acked_and_refused(two_fakes):
     ports, (f1, f2) = two_fakes
 

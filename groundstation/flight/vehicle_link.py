@@ -66,6 +66,11 @@ _MAV_CMD_DO_SET_MODE = 176
 _MAV_CMD_COMPONENT_ARM_DISARM = 400
 _MAV_CMD_NAV_TAKEOFF = 22
 _MAV_CMD_NAV_LAND = 21
+_MAV_CMD_SET_MESSAGE_INTERVAL = 511
+#: Streams PX4 sends on a companion link that the station never reads (ODOMETRY,
+#: ATTITUDE, GLOBAL_POSITION_INT): turned off, each frame of them would be signed,
+#: verified and parsed for nothing at every hop.
+UNUSED_STREAMS = (331, 30, 33)
 _MAV_RESULT_ACCEPTED = 0
 _MAV_RESULT_IN_PROGRESS = 5
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates, use q and thrust.
@@ -368,6 +373,19 @@ class VehicleLink:
 
         self._telemetry.set_rate_position_velocity_ned_async(float(rate_hz), ignore)
         self._telemetry.set_rate_attitude_quaternion_async(float(rate_hz), ignore)
+        self.silence_unused_streams()
+
+    def silence_unused_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL -1 for :data:`UNUSED_STREAMS` (fire and forget, as the rates).
+
+        PX4 applies it to the link it came on only: a QGroundControl elsewhere keeps them.
+        """
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError
+
+        for msgid in UNUSED_STREAMS:
+            msg = self._command_message(_MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), -1.0))
+            with contextlib.suppress(MavlinkDirectError):  # a lost request costs only CPU
+                self._direct.send_message(msg)
 
     # -- setpoints -------------------------------------------------------------------------------
 
@@ -418,8 +436,8 @@ class VehicleLink:
 
     # -- commands --------------------------------------------------------------------------------
 
-    def _command_blocking(self, command: int, params: Sequence[float]) -> None:
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
+    def _command_message(self, command: int, params: Sequence[float]) -> Any:
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         p = list(params) + [0.0] * (7 - len(params))
         fields: dict[str, int | float | None] = {
@@ -434,7 +452,12 @@ class VehicleLink:
         fields.update(
             {f"param{i + 1}": (None if math.isnan(v) else float(v)) for i, v in enumerate(p)}
         )
-        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.system_id, 1, json.dumps(fields))
+        return MavlinkMessage("COMMAND_LONG", 0, 0, self.system_id, 1, json.dumps(fields))
+
+    def _command_blocking(self, command: int, params: Sequence[float]) -> None:
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError
+
+        msg = self._command_message(command, params)
         try:
             ack = self._direct.send_command(msg)
         except MavlinkDirectError as e:
