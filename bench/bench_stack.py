@@ -99,8 +99,10 @@ def _role(pid: int) -> str:
         return "swing-sensor"
     if "mosquitto" in text or "broker" in text:
         return "broker"
-    if "recorder" in text or "multiprocessing" in text:
+    if "recorder" in text:
         return "recorder"
+    if "multiprocessing" in text:
+        return "planner"  # the transport's reference planner (a spawned pool), idle in flight
     return Path(argv[0]).name if argv else "?"
 
 
@@ -137,6 +139,36 @@ def _threads_switches(pid: int) -> int:
         except OSError:
             continue
     return total
+
+
+def thread_cpu(pid: int) -> dict[int, float]:
+    """tid -> CPU s of each thread of ``pid`` (where the flight app's own time goes)."""
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(tid)] = (int(fields[11]) + int(fields[12])) / _CLK_TCK
+    return out
+
+
+def split_threads(a: dict[int, float], b: dict[int, float], wall: float) -> dict[str, float]:
+    """The event loop's thread (the main one) against the others (MAVSDK's, readers)."""
+    main = os.getpid()
+    used = {t: b[t] - a.get(t, 0.0) for t in b}
+    others = sorted((v for t, v in used.items() if t != main), reverse=True)
+    return {
+        "event_loop_pct": 100.0 * used.get(main, 0.0) / wall,
+        "other_threads_pct": 100.0 * sum(others) / wall,
+        "busiest_other_pct": 100.0 * (others[0] if others else 0.0) / wall,
+        "threads": len(used),
+    }
 
 
 def snapshot_cpu() -> dict[int, tuple[str, float, int]]:
@@ -200,11 +232,13 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
     def on_runner(runner: Any, _stack: Any) -> None:
         async def watch() -> None:
             while runner.phase != "transport":
-                await asyncio.sleep(0.005)
+                await asyncio.sleep(0.05)  # coarse: a poll must not cost the loop it measures
             marks["t0"], marks["cpu0"] = time.monotonic(), snapshot_cpu()
+            marks["thr0"] = thread_cpu(os.getpid())
             while runner.phase == "transport":
-                await asyncio.sleep(0.005)
+                await asyncio.sleep(0.05)  # coarse: a poll must not cost the loop it measures
             marks["t1"], marks["cpu1"] = time.monotonic(), snapshot_cpu()
+            marks["thr1"] = thread_cpu(os.getpid())
 
         marks["task"] = asyncio.ensure_future(watch())
 
@@ -276,6 +310,7 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
         "outcome": str(result.outcome),
         "reason": result.reason,
         "processes": procs,
+        "gcs_threads": split_threads(marks["thr0"], marks["thr1"], wall),
         "gcs_cpu_pct": gcs["cpu_pct"],
         "gcs_cpu_us_per_tick": 1e6 * gcs["cpu_s"] / max(ticks, 1),
         "recorder_cpu_pct": procs.get("recorder", {}).get("cpu_pct", 0.0),
@@ -344,6 +379,13 @@ def show(results: dict[str, dict[str, Any]]) -> None:
                 for r in results.values()
             ],
         )
+    row(
+        "groundstation: event loop / other threads %",
+        [
+            f"{t['event_loop_pct']:.1f} / {t['other_threads_pct']:.1f}"
+            for t in (r["gcs_threads"] for r in results.values())
+        ],
+    )
     for role in roles:
         row(
             f"wake-ups /s: {role}",
