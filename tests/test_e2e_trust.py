@@ -384,14 +384,21 @@ def _children(pid: int) -> list[int]:
 
 
 def test_a_dead_ground_router_is_restarted_and_the_flight_resumes(tmp_path):
-    """No command reaches a vehicle whose ground router died: reported, restarted, resumed."""
+    """No command reaches a vehicle whose ground router died: reported, restarted, resumed.
+
+    Mid-way through a smooth move: the resume plans it again from where the vehicles held
+    (its old clock ran on through the hold), and the log replays through a fresh
+    controller exactly, re-plan included.
+    """
+    from groundstation.flightlog.replay import RERUN_TOLERANCE_N, rerun_controller
+
     path = _mission(tmp_path, 12.0)
     raw = load_mission(path).raw
     raw["policy"]["stale_telemetry"] = "resume"
     path.write_text(dump_toml(raw))
     field = Field(path, tmp_path / "field", Topology.loopback())
     with field, ModeObserver(field.mirror_ports, ["127.0.0.1", "127.0.0.1"]) as obs:
-        station = field.fly("--controller", "pid")
+        station = field.fly("--controller", "pid", "--reference", "smooth")
         t_off = obs.wait(lambda m, _s: m == OFFBOARD_MAIN, 90, "both in OFFBOARD")
         while time.monotonic() < t_off + 1.5:
             time.sleep(0.05)
@@ -410,3 +417,7 @@ def test_a_dead_ground_router_is_restarted_and_the_flight_resumes(tmp_path):
     assert any("ground router gs-q" in s and "no command reaches vehicle" in s for s in said)
     assert any("restarted (pid" in s for s in said), said
     assert any(s.startswith("resumed transport") for s in said), said
+    resumed = next(e for e in events if str(e.get("message", "")).startswith("resumed transport"))
+    assert "re-planned from here" in resumed["message"], resumed["message"]
+    rerun = rerun_controller(doc["log"])
+    assert rerun.ticks > 500 and rerun.max_abs_difference_n <= RERUN_TOLERANCE_N, rerun

@@ -13,6 +13,7 @@ from groundstation.flight.phases import FlightState, Phase
 from groundstation.flight.plausibility import Implausible
 from groundstation.flight.preflight import Preflight
 from groundstation.flight.sequencer import PhaseSequencer, StopFlight
+from groundstation.flight.transport import TransportPlan
 from groundstation.flight.vehicle_link import StateSample
 from groundstation.flight.vehicle_watch import VehicleWatch
 from groundstation.missions import load_mission
@@ -38,17 +39,20 @@ class ResumableLoop(FakeLoop):
         self.references.append(reference)
 
 
-def _setup(policy: PolicyConfig, tripped=None):
+def _setup(policy: PolicyConfig, tripped=None, kind=None):
     m = load_mission("indoor")
     m = dataclasses.replace(m, duration_s=1.0)
     config = dataclasses.replace(_config(), policy=policy)
+    transport = TransportPlan.for_flight(m, config, kind=kind)
     vehicles = _vehicles(m, on_ground=False, offset=(0.0, 0.0, 0.0))
     state = FlightState()
     events = Events(state)
     loop = ResumableLoop(vehicles)
     pre = Preflight(m, config.flight, vehicles, FakeSwing(), events, lambda: state.stop_requested)
     watch = VehicleWatch(config.policy, tripped=tripped)
-    seq = PhaseSequencer(m, config, vehicles, events, state, lambda _r: loop, watch=watch)
+    seq = PhaseSequencer(
+        m, config, vehicles, events, state, lambda _r: loop, watch=watch, transport=transport
+    )
     return pre, seq, state, events, vehicles, loop
 
 
@@ -129,6 +133,51 @@ def test_resume_after_the_routers_watchdog_held_a_vehicle():
     # one the loop flew when the link was lost.
     assert loop.references[-1] == "the transport's reference"
     assert type(loop.references[0]).__name__ == "PlannedReference", loop.references
+
+
+def test_a_resume_inside_a_smooth_move_plans_it_again_from_where_the_vehicles_hold():
+    """The old reference's clock ran on through the hold: flown again it would jump."""
+    import time
+
+    import numpy as np
+
+    tripped = {"now": False}
+    policy = PolicyConfig(stale_telemetry="resume", resume_after_s=0.1, resume_timeout_s=5.0)
+    pre, seq, state, events, vehicles, loop = _setup(
+        policy, tripped=lambda i, _now: tripped["now"] and i == 0, kind="smooth"
+    )
+    held = [v.position + np.array([0.3, -0.2, 0.1]) for v in vehicles]
+
+    def link_lost():
+        tripped["now"] = True
+        vehicles[0].status.flight_mode = FlightMode.HOLD
+        for v, p in zip(vehicles, held, strict=True):  # the autopilots hold somewhere else
+            v.position = p.copy()
+
+    orig = vehicles[0].set_mode
+
+    async def set_mode(mode):
+        tripped["now"] = False
+        await orig(mode)
+
+    vehicles[0].set_mode = set_mode
+    stop = asyncio.run(_fly_and(pre, seq, state, link_lost))
+    assert stop is None, stop
+    planned = [r for r in loop.references if type(r).__name__ == "PlannedReference"]
+    assert len(planned) == 2, loop.references  # the transport's, and the one from the hold
+    again = planned[-1]
+    start = again.sample(0.0)
+    np.testing.assert_allclose(start.xi1_d, held[0], atol=1e-9)
+    np.testing.assert_allclose(start.xi2_d, held[1], atol=1e-9)
+    end, target = again.sample(again.end_time), seq.mission.target
+    np.testing.assert_allclose(end.xi1_d, target.xi1, atol=1e-6)
+    assert "the transport's reference" not in loop.references  # nothing restored
+    resumed = [e for e in events.of("info") if e.get("message", "").startswith("resumed")]
+    assert "re-planned from here" in resumed[0]["message"], resumed
+    assert resumed[0]["reference"]["start"] == pytest.approx(np.concatenate(held).tolist())
+    # The transport lasts until the new reference has been flown.
+    assert seq.transport_end >= seq.reference_t0 + again.end_time - 1e-9
+    assert seq.reference is again and seq.reference_t0 <= time.monotonic()
 
 
 def test_resume_gives_up_when_the_links_stay_down():

@@ -90,6 +90,14 @@ class RecoverableFlight(Protocol):
 
     async def ramp(self, a: tuple[Vec, Vec], b: tuple[Vec, Vec]) -> None: ...
 
+    # The transport, to plan it again from where the vehicles are (a PhaseSequencer's).
+    transport: Any
+    reference: Any
+    reference_t0: float
+    transport_end: float
+
+    async def plan_transport(self, start: Vec) -> Any: ...
+
 
 def _fresh(v: _Vehicle, now: float, max_age: float) -> bool:
     st, s = v.status, v.state
@@ -167,19 +175,53 @@ async def recover(flight: RecoverableFlight, reason: str) -> float:
     await _sleep_checked(flight, flight.config.flight.offboard_warmup_s)
     await _offboard(flight, vehicles, reason)
     flight.expect.offboard = True
-    if target is not None:
-        await flight.ramp(here, target)
-    if reference is not None:
-        loop.set_reference(reference)
+    replanned = await _replanned(flight, interrupted, here)
+    if replanned is None:
+        if target is not None:
+            await flight.ramp(here, target)
+        if reference is not None:
+            loop.set_reference(reference)
     flight.state.phase = interrupted
     loop.phase = interrupted
     took = time.monotonic() - t0
     flight.event(
         EventKind.INFO,
         message=f"resumed {interrupted} after {took:.2f} s (telemetry age limit "
-        f"{limits.telemetry_max_age_s:g} s)",
+        f"{limits.telemetry_max_age_s:g} s)"
+        + ("" if replanned is None else f"; {replanned['description']} re-planned from here"),
+        **({} if replanned is None else {"reference": replanned}),
     )
     return took
+
+
+async def _replanned(
+    flight: RecoverableFlight, interrupted: Phase, here: tuple[Vec, Vec]
+) -> dict[str, Any] | None:
+    """A transport's moving reference planned again from where the vehicles hold, or None.
+
+    Its clock ran on through the hold: flown again, it would jump the vehicles to where
+    it is by now. Planned again from here (off the loop, with a fresh controller, as at
+    the transport's start), it starts where they are. A reference that has ended, a
+    ``step``'s or one with waypoint holds is restored as it was. What the log keeps of
+    the new reference (``describe``), None when not re-planned.
+    """
+    loop, ref = flight.loop, flight.reference
+    if interrupted is not Phase.TRANSPORT or ref is None or flight.transport.holds:
+        return None
+    now = time.monotonic()
+    if ref.end_time <= 0.0 or now - flight.reference_t0 >= ref.end_time:
+        return None
+    start = np.concatenate(here)
+    try:
+        prepared = await flight.plan_transport(start)
+    except StopFlight as e:  # not from here: fly on as before (the old reference's end holds)
+        flight.event(EventKind.WARNING, message=f"the transport not re-planned: {e.reason}")
+        return None
+    fresh = prepared.reference
+    t_mono = loop.restart(controller=prepared.controller, reference=fresh)
+    flight.reference, flight.reference_t0 = fresh, t_mono
+    flight.transport_end = max(flight.transport_end, t_mono + fresh.end_time)
+    return dict(flight.transport.describe(fresh, start))
 
 
 async def _wait_for_links(flight: RecoverableFlight, t0: float, reason: str) -> None:

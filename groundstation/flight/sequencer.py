@@ -160,6 +160,29 @@ def _position(v: FlightVehicle) -> Vec:
     return s.position
 
 
+async def _ramp(
+    seq: PhaseSequencer, loop: FlightLoop, a: tuple[Vec, Vec], b: tuple[Vec, Vec]
+) -> None:
+    """Move the target from formation ``a`` to ``b`` at the climb speed, then hold ``b``."""
+    fl = seq.config.flight
+    a1, a2 = a
+    b1, b2 = b
+    dist = max(float(np.linalg.norm(b1 - a1)), float(np.linalg.norm(b2 - a2)))
+    dur = max(dist / fl.climb_speed_mps, 0.1)
+    t0 = time.monotonic()
+    while True:
+        t0 += await seq._checked()
+        s = min(1.0, (time.monotonic() - t0) / dur)
+        loop.set_target(a1 + s * (b1 - a1), a2 + s * (b2 - a2))
+        if s >= 1.0:
+            return
+        if time.monotonic() - t0 > fl.takeoff_timeout_s:
+            raise StopFlight(
+                PolicyAction.ABORT, seq.config.policy.abort_action, "climb took too long"
+            )
+        await asyncio.sleep(0.05)
+
+
 class LoopTask:
     """The control loop running as a task until stopped; says why it ended."""
 
@@ -251,6 +274,8 @@ class PhaseSequencer:
         self.loop: FlightLoop | None = None
         #: Monotonic time of the transport's start (time zero of Table I).
         self.transport_t0: float | None = None
+        #: When :attr:`reference` started, and when the transport ends (a resume re-plans both).
+        self.reference_t0 = self.transport_end = 0.0
         self._loop_task: LoopTask | None = None
         self.watch = watch or VehicleWatch(config.policy)
         self._recovering = False
@@ -372,9 +397,9 @@ class PhaseSequencer:
         self._loop_task = LoopTask(self.loop)
 
     async def ramp(self, a: tuple[Vec, Vec], b: tuple[Vec, Vec]) -> None:
-        """:meth:`_ramp` on the flight's loop."""
+        """:func:`_ramp` on the flight's loop."""
         assert self.loop is not None
-        await self._ramp(self.loop, a, b)
+        await _ramp(self, self.loop, a, b)
 
     # -- the flight ---------------------------------------------------------------------------
 
@@ -422,7 +447,7 @@ class PhaseSequencer:
         self.expect.offboard = True
         if on_ground and fl.takeoff is TakeoffMode.OFFBOARD:
             self.enter(Phase.TAKEOFF, target_xi1=_vec(xi1_0), target_xi2=_vec(xi2_0))
-        await self._ramp(loop, (hold1, hold2), (xi1_0, xi2_0))
+        await _ramp(self, loop, (hold1, hold2), (xi1_0, xi2_0))
         loop.enforce_limits = True
         # A hover start may begin off the start formation: get there before the clock starts.
         await self.wait(
@@ -438,7 +463,7 @@ class PhaseSequencer:
             self.enter(Phase.HOLD)
             await self._leave_offboard(AbortAction.HOLD)
 
-    async def _plan_transport(self, start: Vec) -> PreparedTransport:
+    async def plan_transport(self, start: Vec) -> PreparedTransport:
         """The transport's reference from ``start`` (:attr:`planner`; the loop holds meanwhile).
 
         :class:`StopFlight` (``policy.abort_action``) if it cannot be planned there.
@@ -458,11 +483,12 @@ class PhaseSequencer:
         # Held where they are while the reference is planned from there (up to a few
         # seconds): at the transport's start they are where it begins, not where they drifted.
         loop.set_target(start[:3], start[3:])
-        prepared = await self._plan_transport(start)
+        prepared = await self.plan_transport(start)
         planned = self.reference = prepared.reference
         # Nothing awaits from here to the phase event: the next tick flies the reference at
         # t = 0 with the fresh controller prepared for it.
         self.transport_t0 = t0 = loop.restart(controller=prepared.controller, reference=planned)
+        self.reference_t0, self.transport_end = t0, t0 + m.duration_s
         tx1, tx2 = np.asarray(m.target.xi1, float), np.asarray(m.target.xi2, float)
         self.enter(
             Phase.TRANSPORT,
@@ -470,8 +496,7 @@ class PhaseSequencer:
             target_xi2=_vec(tx2),
             reference=self.transport.describe(planned, start),
         )
-        t_end = t0 + m.duration_s
-        holds = self.transport.holds
+        t_end, holds = self.transport_end, self.transport.holds
         for k, (w1, w2) in enumerate(holds):
             loop.set_target(w1, w2)
             self.log.event(
@@ -487,7 +512,11 @@ class PhaseSequencer:
             )
         if holds:
             loop.set_target(tx1, tx2)
-        await self.wait(lambda: time.monotonic() >= t_end, m.duration_s + 1.0, "transport")
+        await self.wait(
+            lambda: time.monotonic() >= self.transport_end,
+            m.duration_s + planned.end_time + 1.0,  # a resume may re-plan the reference once
+            "transport",
+        )
         self.enter(Phase.HOVER, target_xi1=_vec(tx1), target_xi2=_vec(tx2))
         t_hover = time.monotonic() + fl.hover_s
         await self.wait(lambda: time.monotonic() >= t_hover, fl.hover_s + 1.0, "hover")
@@ -517,26 +546,6 @@ class PhaseSequencer:
                 await self.wait(
                     lambda: not any(v.status.armed for v in self.vehicles), 5.0, "disarm"
                 )
-
-    async def _ramp(self, loop: FlightLoop, a: tuple[Vec, Vec], b: tuple[Vec, Vec]) -> None:
-        """Move the target from formation ``a`` to ``b`` at the climb speed, then hold ``b``."""
-        fl = self.config.flight
-        a1, a2 = a
-        b1, b2 = b
-        dist = max(float(np.linalg.norm(b1 - a1)), float(np.linalg.norm(b2 - a2)))
-        dur = max(dist / fl.climb_speed_mps, 0.1)
-        t0 = time.monotonic()
-        while True:
-            t0 += await self._checked()
-            s = min(1.0, (time.monotonic() - t0) / dur)
-            loop.set_target(a1 + s * (b1 - a1), a2 + s * (b2 - a2))
-            if s >= 1.0:
-                return
-            if time.monotonic() - t0 > fl.takeoff_timeout_s:
-                raise StopFlight(
-                    PolicyAction.ABORT, self.config.policy.abort_action, "climb took too long"
-                )
-            await asyncio.sleep(0.05)
 
     # -- ending ---------------------------------------------------------------------------------
 

@@ -39,6 +39,7 @@ describes, planned again from the mission in the log, from the logged start form
 
 from __future__ import annotations
 
+import collections
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -516,12 +517,24 @@ def replan_reference(flight: FlightLog, mission: Any) -> Reference | None:
     ReplayError
         If it cannot be planned again, or comes out unlike the logged one.
     """
+    logged = logged_reference(flight)
+    return None if logged is None else _plan_logged(flight, mission, logged)
+
+
+def resumed_references(flight: FlightLog) -> list[dict[str, Any] | None]:
+    """Each resume of the transport, in order: the reference it re-planned, or None."""
+    out: list[dict[str, Any] | None] = []
+    for _, msg in iter_messages(flight, logschema.MISSION_EVENT_TOPIC):
+        if str(msg.get("message", "")).startswith(f"resumed {logschema.TRANSPORT_PHASE} "):
+            ref = msg.get("reference")
+            out.append(ref if isinstance(ref, dict) else None)
+    return out
+
+
+def _plan_logged(flight: FlightLog, mission: Any, logged: dict[str, Any]) -> Reference:
     from groundstation.errors import MissionError
     from groundstation.missions import mission_reference
 
-    logged = logged_reference(flight)
-    if logged is None:
-        return None
     fence = logged.get("geofence")
     try:
         planned = mission_reference(
@@ -568,10 +581,19 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     if not text:
         raise ReplayError(f"{flight.path}: the log holds no mission to rebuild the controller from")
     name = controller or info.get("controller") or ""
-    outputs = {m.get("tick"): m for _, m in iter_messages(flight, logschema.CONTROL_OUTPUT_TOPIC)}
+    # Tick numbers start again with each run of the loop (a resume restarts it): an input
+    # and its output pair up by tick number and how often that number has come so far.
+    outputs: dict[tuple[Any, int], Any] = {}
+    seen_out: collections.Counter[Any] = collections.Counter()
+    for _, m in iter_messages(flight, logschema.CONTROL_OUTPUT_TOPIC):
+        outputs[(m.get("tick"), seen_out[m.get("tick")])] = m
+        seen_out[m.get("tick")] += 1
+    seen_in: collections.Counter[Any] = collections.Counter()
     mission = load_mission_text(text, info.get("mission_name") or "log")
     ctrl = make_controller(name, mission)
     transport = replan_reference(flight, mission)
+    # A resume inside the transport re-plans its reference from where the vehicles held.
+    resumes = resumed_references(flight)
     following: Reference | None = None
     started = False
     phase = None
@@ -580,8 +602,14 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
     worst = 0.0
     for _, m in iter_messages(flight, logschema.CONTROL_INPUT_TOPIC):
         if m.get("phase") != phase:
-            phase = m.get("phase")
-            if phase == logschema.TRANSPORT_PHASE and not started:
+            previous, phase = phase, m.get("phase")
+            if phase == logschema.TRANSPORT_PHASE and previous == "recover" and resumes:
+                again = resumes.pop(0)
+                if again is not None:
+                    following = _plan_logged(flight, mission, again)
+                    ctrl = make_controller(name, mission)
+                    ctrl.set_reference(following)
+            elif phase == logschema.TRANSPORT_PHASE and not started:
                 started = True
                 if transport is None:
                     ctrl.reset()
@@ -601,7 +629,8 @@ def rerun_controller(log: FlightLog | str | Path, controller: str | None = None)
             m["xi1"], m["xi2"], m["v1"], m["v2"], m["swing_angle"], m["swing_rate"]
         )
         u = ctrl.step(m["t"], state).thrust_vectors
-        logged = outputs.get(m.get("tick"))
+        logged = outputs.get((m.get("tick"), seen_in[m.get("tick")]))
+        seen_in[m.get("tick")] += 1
         if logged is None or logged.get("controller") != name:
             continue
         worst = max(worst, float(np.max(np.abs(u - np.asarray(logged["thrust_vectors"], float)))))
