@@ -8,8 +8,9 @@ are back -- fresh telemetry from both, connected, armed and in the air, for
 ``policy.resume_after_s`` -- then streams setpoints holding where the vehicles are,
 asks for OFFBOARD again (a signed router lets a fresh signed stream take over after
 a trip; an ``--insecure`` one never does, and the flight ends), ramps back to the
-target the loop held when the link went, and hands the flight back to the phase it
-interrupted. Links not back within ``policy.resume_timeout_s`` end the flight in
+target the loop held when the link went -- or, inside a transport whose reference
+still moves, plans that reference again from where the vehicles hold -- and hands
+the flight back to the phase it interrupted. Links not back within ``policy.resume_timeout_s`` end the flight in
 ``policy.abort_action`` (the vehicles keep holding on their own meanwhile).
 """
 
