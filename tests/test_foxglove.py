@@ -7,6 +7,7 @@ import json
 import math
 import struct
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -165,8 +166,15 @@ def test_a_scene_input_that_cannot_be_drawn_is_ignored():
 # ------------------------------------------------------------------------------ the live server
 
 
-async def _client(port: int, want: set[str], n_messages: int, started: threading.Event):
-    """Connect with subprotocol foxglove.sdk.v1, subscribe to ``want``, collect messages."""
+async def _client(
+    port: int,
+    want: set[str],
+    enough: Callable[[dict[str, list[bytes]]], bool],
+    started: threading.Event | None = None,
+    frame_timeout_s: float = 20.0,
+):
+    """Connect with subprotocol foxglove.sdk.v1, subscribe to ``want``, collect messages
+    (topic -> payloads) until ``enough`` of them."""
     import websockets
 
     channels: dict[int, dict] = {}
@@ -178,8 +186,8 @@ async def _client(port: int, want: set[str], n_messages: int, started: threading
         first = json.loads(await ws.recv())
         assert first["op"] == "serverInfo"
         subscribed: dict[int, str] = {}
-        while sum(len(v) for v in got.values()) < n_messages:
-            frame = await asyncio.wait_for(ws.recv(), 20)
+        while not enough(got):
+            frame = await asyncio.wait_for(ws.recv(), frame_timeout_s)
             if isinstance(frame, str):
                 doc = json.loads(frame)
                 if doc["op"] == "advertise":
@@ -190,13 +198,17 @@ async def _client(port: int, want: set[str], n_messages: int, started: threading
                             subscribed[sid] = c["topic"]
                             sub = {"id": sid, "channelId": c["id"]}
                             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
-                    if set(subscribed.values()) == want:
+                    if started is not None and set(subscribed.values()) == want:
                         started.set()
                 continue
             assert frame[0] == 1  # message data: opcode, subscription, log time, payload
             sid, _log_time = struct.unpack_from("<IQ", frame, 1)
             got.setdefault(subscribed[sid], []).append(frame[13:])
     return channels, got
+
+
+def _at_least(n: int) -> Callable[[dict[str, list[bytes]]], bool]:
+    return lambda got: sum(len(v) for v in got.values()) >= n
 
 
 def test_live_server_advertises_every_channel_and_streams_messages(tmp_path):
@@ -206,7 +218,7 @@ def test_live_server_advertises_every_channel_and_streams_messages(tmp_path):
         result: list = []
 
         def client() -> None:
-            result.append(asyncio.run(_client(server.port, want, 60, started)))
+            result.append(asyncio.run(_client(server.port, want, _at_least(60), started)))
 
         th = threading.Thread(target=client)
         th.start()
@@ -310,7 +322,9 @@ def test_replay_cli_serves_a_log_until_stopped(flight_log):
         assert m, line
         started = threading.Event()
         # 3 s of flight: 300 control outputs a loop; more than one loop's worth proves it repeats.
-        _channels, got = asyncio.run(_client(int(m.group(1)), {"/control/output"}, 400, started))
+        _channels, got = asyncio.run(
+            _client(int(m.group(1)), {"/control/output"}, _at_least(400), started)
+        )
         assert len(got["/control/output"]) >= 400
         proc.send_signal(signal.SIGINT)
         assert proc.wait(20) == 0
@@ -445,3 +459,70 @@ def test_sim_and_fly_hand_their_flights_to_the_live_server(monkeypatch, capsys):
     assert "groundstation fly: Foxglove live at ws://127.0.0.1:" in capsys.readouterr().err
     assert main(["fly", "indoor", "--insecure", "--json"]) == 1
     assert seen[-1] is None  # no --foxglove: no server
+
+
+# ----------------------------------------------------------------- groundstation sim --foxglove
+
+
+@pytest.mark.timeout(240)
+def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
+    """``groundstation sim MISSION --foxglove=PORT`` as a user runs it: a client on PORT is
+    advertised the flight's channels, receives its messages live (the very ones the log
+    holds), and the flight ends normally with its log written."""
+    from groundstation.flightlog import schema as logschema
+    from groundstation.missions import load_mission
+    from twinlift.procs import ChildProcess, console_command, free_tcp_port
+    from twinlift.tables import dump_toml
+
+    raw = json.loads(json.dumps(load_mission("indoor").raw))
+    raw["mission"].update(name="fox-e2e", duration_s=2.0)  # the shortest flight that transports
+    raw["flight"] = {"hover_s": 0.0, "land": False}
+    # Not the subject: a swing sample late under the machine's load flies on.
+    raw["policy"] = {"stale_swing": "continue", "stale_grace_s": 0.5}
+    mission = tmp_path / "fox-e2e.toml"
+    mission.write_text(dump_toml(raw))
+    logs = tmp_path / "logs"
+    port = free_tcp_port()
+    argv = [*console_command("groundstation"), "sim", str(mission), "--no-view"]
+    argv += ["--log-dir", str(logs), f"--foxglove={port}"]
+    want = {scene.TF_TOPIC, scene.SCENE_TOPIC, logschema.SWING_TOPIC}
+
+    def enough(got: dict[str, list[bytes]]) -> bool:
+        return all(len(got.get(topic, [])) >= 5 for topic in want)
+
+    with ChildProcess("groundstation sim", argv, cwd=tmp_path) as gs:
+        gs.wait_line(f"Foxglove live at ws://127.0.0.1:{port}", 60)
+        # The channels appear when the flight's log opens, after the stack is up.
+        channels, got = asyncio.run(_client(port, want, enough, frame_timeout_s=120))
+        rc = gs.wait(150)
+        assert rc == 0, gs.tail(40)
+
+    by_topic = {c["topic"]: c for c in channels.values()}
+    assert {c.topic for c in scene.DERIVED} <= set(by_topic)
+    assert {logschema.CONTROL_OUTPUT_TOPIC, logschema.TRUTH_TOPIC, logschema.SWING_TOPIC} <= set(
+        by_topic
+    )
+    assert by_topic[scene.TF_TOPIC]["schemaName"] == "foxglove.FrameTransform"
+    assert by_topic[scene.SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
+    assert by_topic[logschema.SWING_TOPIC]["schemaName"] == "twinlift.SwingSample"
+    tf_cls = message_class("foxglove.FrameTransform", scene.DERIVED[0].schema.data)
+    up_cls = message_class("foxglove.SceneUpdate", scene.DERIVED[1].schema.data)
+    tfs = [tf_cls.FromString(d) for d in got[scene.TF_TOPIC]]
+    assert {m.parent_frame_id for m in tfs} == {"world"}
+    assert {m.child_frame_id for m in tfs} <= {"vehicle1", "vehicle2", "cargo"}
+    ids = {e.id for d in got[scene.SCENE_TOPIC] for e in up_cls.FromString(d).entities}
+    assert {"quadrotor1", "quadrotor2"} <= ids
+    for d in got[logschema.SWING_TOPIC]:
+        assert math.isfinite(json.loads(d)["swing_angle"])
+
+    (log_path,) = logs.glob("*.mcap")
+    log = read_log(log_path)
+    assert log.complete, log.note
+    assert log.info["mission_name"] == "fox-e2e"
+    # What the client got live is what the log holds, byte for byte.
+    logged: dict[str, set[bytes]] = {topic: set() for topic in want}
+    with open(log_path, "rb") as f:
+        for _s, ch, msg in make_reader(f).iter_messages(topics=sorted(want)):
+            logged[ch.topic].add(msg.data)
+    for topic in want:
+        assert set(got[topic]) <= logged[topic], topic
