@@ -9,6 +9,7 @@ import struct
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -138,7 +139,9 @@ def test_every_well_known_message_in_the_log_fits_its_schema(flight_log):
     assert {"target", "reference", "geofence"} <= ids
     last = {e.id: e for m in decoded[scene.SCENE_TOPIC] for e in m.entities}
     assert len(last["geofence"].lines[0].points) == 24
-    assert len(last["reference"].lines) == 2 and len(last["reference"].lines[0].points) > 10
+    # A step logged without its sampled path (as before it had one): start -> target.
+    drawn = [[(q.x, q.y, q.z) for q in line.points] for line in last["reference"].lines]
+    assert drawn == [[(0.0, 0.0, 0.0), tuple(t)] for t in TARGETS]
     # The cable whose tension grew is redder than the other.
     assert last["cable1"].lines[0].color.r > last["cable2"].lines[0].color.r
     assert last["thrust1"].arrows[0].shaft_length > 0.3
@@ -161,6 +164,73 @@ def test_a_scene_input_that_cannot_be_drawn_is_ignored():
     assert b.feed("/vehicle1/telemetry", 0, b"{not json") == []
     assert b.feed("/vehicle1/telemetry", NS, b'{"position": [1, "x", 2]}') == []
     assert b.feed("/swing/sample", 0, b"{}") == []
+
+
+def _transport_scene(kind: str) -> tuple[dict[str, Any], dict[str, Any], Any]:
+    """The transport's phase event of an indoor flight of ``kind`` as the sequencer logs it,
+    and the entities of the first scene a builder (with the mission's model) makes of it."""
+    import numpy as np
+
+    from groundstation.flight.config import FlightConfig
+    from groundstation.flight.transport import TransportPlan
+    from groundstation.missions import load_mission
+    from twinlift.tables import dump_toml
+
+    mission = load_mission("indoor")
+    plan = TransportPlan.for_flight(mission, FlightConfig.from_raw(mission.raw), kind)
+    start = np.concatenate([mission.start.xi1, mission.start.xi2]) + 0.01  # measured, off it
+    event = {
+        "event": "phase",
+        "phase": "transport",
+        "target_xi1": list(mission.target.xi1),
+        "target_xi2": list(mission.target.xi2),
+        "reference": plan.describe(plan.plan(start), start),
+    }
+    estimate = scene.cargo_estimate_from_mission(dump_toml(mission.raw))
+    builder = scene.SceneBuilder(cargo_estimate=estimate)
+    out = builder.feed("/mission/event", NS, json.dumps(event).encode())
+    (first,) = [data for topic, _t, data in out if topic == scene.SCENE_TOPIC]
+    up = message_class("foxglove.SceneUpdate", scene.DERIVED[1].schema.data)
+    entities = {e.id: e for e in up.FromString(first).entities}
+    return event, entities, estimate
+
+
+def _drawn(line) -> list[tuple[float, float, float]]:
+    return [(p.x, p.y, p.z) for p in line.points]
+
+
+def test_the_first_scene_of_a_step_transport_draws_start_to_target():
+    event, entities, estimate = _transport_scene("step")
+    start, ref = event["reference"]["start"], entities["reference"]
+    t1, t2 = event["target_xi1"], event["target_xi2"]
+    assert ref.frame_id == "world"
+    vehicle1, vehicle2, cargo = (_drawn(line) for line in ref.lines)
+    # Straight segments; the cargo's at rest under each end (the model's, swing angle 0).
+    for drawn, begin, end in (
+        (vehicle1, start[:3], t1),
+        (vehicle2, start[3:], t2),
+        (cargo, estimate((*start, 0.0)), estimate((*t1, *t2, 0.0))),
+    ):
+        assert len(drawn) == 2
+        assert math.dist(drawn[0], begin) < 1e-3 and math.dist(drawn[1], end) < 1e-3
+
+
+def test_the_first_scene_of_a_smooth_transport_draws_its_whole_planned_path():
+    """From the transport's start, before anything is flown: the whole path, not a trail."""
+    from groundstation.flight.transport import PATH_RATE_HZ
+
+    event, entities, _estimate = _transport_scene("smooth")
+    reference = event["reference"]
+    vehicle1, vehicle2, cargo = (_drawn(line) for line in entities["reference"].lines)
+    assert len(vehicle1) == len(vehicle2) == len(cargo) == len(reference["path"])
+    assert math.dist(vehicle1[0], reference["start"][:3]) < 1e-4
+    assert math.dist(vehicle2[0], reference["start"][3:]) < 1e-4
+    assert math.dist(vehicle1[-1], event["target_xi1"]) < 1e-4
+    assert math.dist(vehicle2[-1], event["target_xi2"]) < 1e-4
+    # No gaps: consecutive points no further apart than a tenth of a second at full speed.
+    max_step = reference["parameters"]["max_speed_mps"] / PATH_RATE_HZ + 1e-3
+    for path in (vehicle1, vehicle2):
+        assert max(math.dist(a, b) for a, b in zip(path, path[1:], strict=False)) <= max_step
 
 
 # ------------------------------------------------------------------------------ the live server

@@ -15,7 +15,8 @@ flight's ``[limits]`` geofence:
 
 What was flown goes into the log (:meth:`TransportPlan.describe`: kind, parameters,
 start, geofence, peaks), so ``groundstation replay`` can plan the same reference again
-and re-run a controller through it.
+and re-run a controller through it; with it the whole path sampled
+(:meth:`TransportPlan.sampled_path`), which the 3D scene draws from the transport's start.
 
 Under ``kind = "step"`` the older ``[[target.waypoints]]`` are flown as holds, each until
 reached (:attr:`TransportPlan.holds`); the other kinds fly the planned reference alone.
@@ -36,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from groundstation.core.controllers import Controller, make_controller
-from groundstation.core.references import Hold, PlannedReference
+from groundstation.core.references import Hold, PiecewisePolynomial, PlannedReference
 from groundstation.flight.config import FlightConfig
 from groundstation.missions import Mission, mission_reference
 from groundstation.missions.reference import mission_spec
@@ -45,6 +46,12 @@ __all__ = ["PreparedTransport", "ReferencePlanner", "TransportPlan"]
 
 Vec = NDArray[np.float64]
 Corner = tuple[float, float, float]
+
+#: The sampled path of :meth:`TransportPlan.sampled_path`: this often (Hz), at most this
+#: many points (a 40 s move at 10 Hz), rounded to 0.1 mm (it is drawn, never flown).
+PATH_RATE_HZ = 10.0
+PATH_MAX_POINTS = 400
+_PATH_DECIMALS = 4
 
 
 @dataclass(frozen=True)
@@ -156,7 +163,32 @@ class TransportPlan:
             "parameters": _plain(dataclasses.asdict(spec)),
             "report": None if report is None else dataclasses.asdict(report),
             "holds": [[_floats(a), _floats(b)] for a, b in self.holds],
+            "path": self.sampled_path(planned, start),
         }
+
+    def sampled_path(self, planned: PlannedReference, start: ArrayLike) -> list[list[float]]:
+        """The formations the transport passes through, in order (6-vectors ``[xi1, xi2]``,
+        ENU, m): ``start``, then the reference sampled at :data:`PATH_RATE_HZ` to its end;
+        under ``step``, ``start``, each hold, the target (straight segments between).
+
+        Cheap (one vectorised evaluation): it runs on the control loop, at the transport's
+        start, inside :meth:`describe`.
+        """
+        path = planned.path
+        points = [np.asarray(start, dtype=float).reshape(6)]
+        if isinstance(path, PiecewisePolynomial) and path.end_time > path.start_time:
+            span = path.end_time - path.start_time
+            n = min(PATH_MAX_POINTS, max(2, int(np.ceil(span * PATH_RATE_HZ)) + 1))
+            t = np.linspace(path.start_time, path.end_time, n)
+            points.extend(path.sample_many(t)[:, 0, :])
+        else:
+            points.extend(np.concatenate([a, b]) for a, b in self.holds)
+            points.append(np.asarray(path.sample(0.0).xi_d, dtype=float))
+        xs = np.round(np.vstack(points), _PATH_DECIMALS)
+        # A hold or a pause repeats a point: draw it once.
+        moved = np.concatenate([[True], np.any(np.diff(xs, axis=0) != 0.0, axis=1)])
+        rounded: list[list[float]] = xs[moved].tolist()
+        return rounded
 
 
 def _floats(x: ArrayLike) -> list[float]:

@@ -16,8 +16,12 @@ topic                   schema                    content
                                                   arrows, both cables coloured by tension
                                                   (green slack .. red at twice the cargo's
                                                   share), the cargo; once a second the target
-                                                  formation, the reference flown so far and
-                                                  the geofence
+                                                  formation, the reference path (the whole
+                                                  planned path of both vehicles and the
+                                                  cargo at rest under it, from the
+                                                  transport's start; before it, or in an
+                                                  older log of a kind other than ``step``,
+                                                  the reference flown so far) and the geofence
 ``/foxglove/estimates`` ``foxglove.PosesInFrame`` both vehicles' estimated poses, the model's cargo
 ``/foxglove/truth``     ``foxglove.PosesInFrame`` emulator ground truth: both vehicles, cargo
 ``/foxglove/log``       ``foxglove.Log``          mission events: phases, warnings, faults
@@ -113,6 +117,8 @@ _VEHICLE_COLOURS: Final = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05))
 _ARROW_M_PER_N: Final = 0.03
 #: Points kept of the reference flown so far (per vehicle).
 _MAX_TRAIL: Final = 3000
+#: The cargo's colour: its box and its planned path.
+_CARGO_COLOUR: Final = (0.55, 0.35, 0.15)
 
 
 def _stamp(log_time_ns: int) -> fm.Timestamp:
@@ -222,6 +228,45 @@ def cargo_estimate_from_mission(mission_toml: str | None) -> CargoEstimate | Non
     return estimate
 
 
+#: One line of the scene: points in the world frame (ENU, m).
+_Path3 = list[tuple[float, float, float]]
+
+
+def _planned_paths(
+    ref: dict[str, Any],
+    targets: Sequence[Sequence[float] | None],
+    cargo_estimate: CargoEstimate | None,
+) -> list[_Path3] | None:
+    """Both vehicles' planned paths and the cargo's at rest under them (when the model can
+    say), from a logged ``reference``: its sampled ``path``; a ``step`` logged before it had
+    one: start, holds, ``targets``. None if it says too little."""
+    formations = ref.get("path")
+    if not isinstance(formations, list) and ref.get("kind") == "step":
+        holds = ref.get("holds")
+        pairs = [*(holds if isinstance(holds, list) else []), list(targets)]
+        formations = [ref.get("start")] + [
+            [*pair[0], *pair[1]]
+            for pair in pairs
+            if isinstance(pair, list | tuple)
+            and len(pair) == 2
+            and all(isinstance(v, list | tuple) for v in pair)
+        ]
+    if not isinstance(formations, list):
+        return None
+    out: list[_Path3] = [[], [], []]
+    for x in formations:
+        xi1 = _vec3(x[:3]) if isinstance(x, list) else None
+        xi2 = _vec3(x[3:]) if isinstance(x, list) else None
+        if xi1 is None or xi2 is None:
+            continue
+        out[0].append(xi1)
+        out[1].append(xi2)
+        cargo = cargo_estimate((*xi1, *xi2, 0.0)) if cargo_estimate else None
+        if cargo is not None:
+            out[2].append(cargo)
+    return out if len(out[0]) >= 2 else None
+
+
 class _Throttle:
     """Whether a message at ``t_ns`` is due, at most ``rate_hz`` per key."""
 
@@ -273,6 +318,8 @@ class SceneBuilder:
         self._targets: list[tuple[float, float, float] | None] = [None, None]
         self._fence: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
         self._paths: list[list[tuple[float, float, float]]] = [[], []]
+        #: the transport's planned path: vehicle 1, vehicle 2, the cargo (may be empty)
+        self._planned: list[_Path3] | None = None
         self._handlers: dict[str, Callable[[int, bytes], list[Derived]]] = {
             logschema.VEHICLE_TELEMETRY_TOPICS[0]: lambda t, d: self._telemetry(0, t, d),
             logschema.VEHICLE_TELEMETRY_TOPICS[1]: lambda t, d: self._telemetry(1, t, d),
@@ -398,6 +445,8 @@ class SceneBuilder:
                 lo, hi = _vec3(fence[0]), _vec3(fence[1])
                 if lo is not None and hi is not None:
                     self._fence = (lo, hi)
+            planned = _planned_paths(ref, self._targets, self.cargo_estimate)
+            self._planned = planned or self._planned
         words = [kind]
         if msg.get("phase"):
             words.append(str(msg["phase"]))
@@ -531,7 +580,7 @@ class SceneBuilder:
                         fm.CubePrimitive(
                             pose=_pose((0.0, 0.0, 0.0)),
                             size=fm.Vector3(x=0.25, y=0.25, z=0.2),
-                            color=_colour((0.55, 0.35, 0.15)),
+                            color=_colour(_CARGO_COLOUR),
                         )
                     ],
                 )
@@ -567,13 +616,15 @@ class SceneBuilder:
                     else [],
                 )
             )
+        paths = self._planned or self._paths
+        colours = (*_VEHICLE_COLOURS, _CARGO_COLOUR)
         lines = [
             fm.LinePrimitive(
                 thickness=0.015,
                 points=[_p(p) for p in path],
-                color=_colour(_VEHICLE_COLOURS[i], 0.6),
+                color=_colour(colours[i], 0.6),
             )
-            for i, path in enumerate(self._paths)
+            for i, path in enumerate(paths)
             if len(path) >= 2
         ]
         entities.append(

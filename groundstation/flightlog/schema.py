@@ -297,13 +297,19 @@ MISSION_EVENT_SCHEMA: Final = _schema(
             "type": "object",
             "description": "transport phase: the reference flown (kind, description, start "
             "formation, geofence, duration_s, parameters, report of its peaks, holds), enough "
-            "to plan it again",
+            "to plan it again, and its whole path sampled",
             "properties": {
                 "kind": _STR,
                 "description": _STR,
                 "start": _vec(6, f"the formation it was planned from, {_VEC3_ENU}"),
                 "duration_s": _num("its end time, s"),
                 "parameters": {"type": "object"},
+                "path": {
+                    "type": "array",
+                    "items": _vec(6, "[xi1, xi2]"),
+                    "description": "the formations it passes through, in order (sampled at "
+                    f"10 Hz; step: start, holds, target), {_VEC3_ENU}",
+                },
             },
             "required": ["kind", "start"],
         },
