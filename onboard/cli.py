@@ -69,26 +69,26 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
         "--local",
         metavar="ENDPOINT",
         help="the trusted side: the flight controller (vehicle role) or MAVSDK (ground role); "
-        "serial:DEV[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (or as URLs: "
-        "udpin://HOST:PORT, serial:///dev/ttyX:BAUD)",
+        "serial:DEV[:BAUD], udpin://HOST:PORT, udpout://HOST:PORT, udp://HOST:PORT (the older "
+        "udpin:HOST:PORT too)",
     )
     p.add_argument(
         "--network",
         metavar="ENDPOINT",
         action="append",
         help="the signed WiFi side (repeat for more): the ground station(s), or the vehicle "
-        "(ground role); udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT (or udpout://...)",
+        "(ground role); udpout://HOST:PORT, udpin://HOST:PORT, udp://HOST:PORT",
     )
     p.add_argument(
         "--fc",
         metavar="ENDPOINT",
-        help="vehicle role: the flight controller, same as --local (udp:HOST:PORT = udpin)",
+        help="vehicle role: the flight controller, same as --local (udp://HOST:PORT = udpin)",
     )
     p.add_argument(
         "--gcs",
         metavar="ENDPOINT",
         action="append",
-        help="vehicle role: a ground station, same as --network (udp:HOST:PORT = udpout)",
+        help="vehicle role: a ground station, same as --network (udp://HOST:PORT = udpout)",
     )
     p.add_argument(
         "--key",
@@ -102,7 +102,11 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
         help="no MAVLink signing at all (reported loudly in the status and as STATUSTEXT)",
     )
     p.add_argument(
-        "--link-id", type=int, metavar="N", help="link id of the router's signatures (0-255)"
+        "--link-id",
+        type=int,
+        metavar="N",
+        help="link id of the router's signatures (0-255; default: 1 in the vehicle role, 2 in the "
+        "ground role)",
     )
     p.add_argument(
         "--sign-local",

@@ -6,7 +6,7 @@ Example (all keys optional; command-line options override them)::
     role = "vehicle"          # or "ground": the signing end on the ground-station laptop
     name = "q1"
     local = "serial:/dev/ttyTHS1:921600"     # the trusted side ("fc" in the vehicle role)
-    network = ["udpout:192.168.1.10:14540"]  # the signed WiFi hop ("gcs" in the vehicle role)
+    network = ["udpout://192.168.1.10:14540"]  # the signed WiFi hop ("gcs" in the vehicle role)
     sysid = 0                 # 0: learn from the autopilot's HEARTBEAT
     compid = 0                # 0: 191 (vehicle role) or 240 (ground role)
     status_interval_s = 5.0
@@ -99,12 +99,12 @@ class Role(Enum):
 
     @property
     def local_side(self) -> Literal["fc", "gcs"]:
-        """What ``udp:`` means on the local side (``fc``: udpin, ``gcs``: udpout)."""
+        """What ``udp://`` means on the local side (``fc``: udpin, ``gcs``: udpout)."""
         return "fc" if self is Role.VEHICLE else "gcs"
 
     @property
     def network_side(self) -> Literal["fc", "gcs"]:
-        """What ``udp:`` means on the network side."""
+        """What ``udp://`` means on the network side."""
         return "gcs" if self is Role.VEHICLE else "fc"
 
 

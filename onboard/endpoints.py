@@ -1,17 +1,19 @@
 """Endpoint syntax and the thin I/O adapters behind it.
 
-Syntax (the same on the command line and in the config file)
--------------------------------------------------------------
-``udpin:HOST:PORT``
+Syntax (the same on the command line and in the config file, and the URLs the other
+TwinLift commands and MAVSDK write; the older ``udpin:HOST:PORT`` forms without ``//``
+are still accepted)
+-------------------------------------------------------------------------------------------
+``udpin://HOST:PORT``
     Listen on HOST:PORT (PORT 0: any free port, reported in the ready line);
     send to whoever sent the last datagram (like PX4 SITL or a
     mavlink-router server endpoint). Nothing is sent before the first
     datagram arrives. On a signed side, only a datagram with a verified frame
     moves the peer (:attr:`Link.peer_needs_proof`): one forged datagram must
     not divert the vehicle's link to an attacker.
-``udpout:HOST:PORT``
+``udpout://HOST:PORT``
     Send to HOST:PORT from an ephemeral port; accept replies on it.
-``udp:HOST:PORT``
+``udp://HOST:PORT``
     ``udpin`` for ``--fc`` (the flight controller or emulator sends to the
     router), ``udpout`` for ``--gcs`` (the router sends to a ground station
     listening there, such as MAVSDK's ``udpin://0.0.0.0:14540``).
@@ -48,7 +50,7 @@ StateCallback = Callable[["Link", bool, str], None]
 
 @dataclass(frozen=True, slots=True)
 class EndpointSpec:
-    """A parsed endpoint; ``str()`` gives back the canonical syntax."""
+    """A parsed endpoint; ``str()`` gives back the canonical syntax (``udpin://H:P``...)."""
 
     kind: Kind
     host: str = ""
@@ -59,7 +61,7 @@ class EndpointSpec:
     def __str__(self) -> str:
         if self.kind == "serial":
             return f"serial:{self.device}:{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
+        return f"{self.kind}://{self.host}:{self.port}"
 
 
 def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> EndpointSpec:
@@ -68,11 +70,11 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
     Parameters
     ----------
     text
-        ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:HOST:PORT`` or
-        ``serial:DEVICE[:BAUD]``; or the same as URLs (``udpin://HOST:PORT``,
-        ``serial:///dev/ttyX:BAUD``), as the other commands write addresses.
+        ``udpin://HOST:PORT``, ``udpout://HOST:PORT``, ``udp://HOST:PORT`` or
+        ``serial:DEVICE[:BAUD]``, as the other commands write addresses; the older
+        forms without ``//`` (``udpin:HOST:PORT``) and ``serial:///dev/ttyX:BAUD`` too.
     side
-        ``"fc"`` or ``"gcs"``: decides what ``udp:`` means.
+        ``"fc"`` or ``"gcs"``: decides what ``udp://`` means.
     key
         Where the text came from, for the error message.
 
@@ -90,7 +92,7 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
     if not sep or not rest:
         raise EndpointError(
             key,
-            "expected udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT or "
+            "expected udpin://HOST:PORT, udpout://HOST:PORT, udp://HOST:PORT or "
             f"serial:DEVICE[:BAUD], got {text!r}",
         )
     if scheme == "serial":
@@ -109,7 +111,7 @@ def parse_endpoint(text: str, *, side: Literal["fc", "gcs"], key: str = "") -> E
         )
     host, sep2, port_text = rest.rpartition(":")
     if not sep2 or not host or not port_text.isdigit():
-        raise EndpointError(key, f"expected {scheme}:HOST:PORT, got {text!r}")
+        raise EndpointError(key, f"expected {scheme}://HOST:PORT, got {text!r}")
     try:
         ipaddress.IPv4Address(host)
     except ValueError:
@@ -175,7 +177,7 @@ class Link:
 
     @property
     def address(self) -> str:
-        """The endpoint as actually opened (real port for ``udpin:...:0``)."""
+        """The endpoint as actually opened (real port for ``udpin://...:0``)."""
         return str(self.spec)
 
     def accept_sender(self) -> None:
@@ -247,7 +249,7 @@ class UdpLink(Link):
     @property
     def address(self) -> str:
         if self.spec.kind == "udpin" and self._local:
-            return f"udpin:{self._local[0]}:{self._local[1]}"
+            return f"udpin://{self._local[0]}:{self._local[1]}"
         return str(self.spec)
 
     @property

@@ -16,7 +16,7 @@ class ConfigError(OnboardError, TwinLiftConfigError):
 
 
 class EndpointError(ConfigError):
-    """An endpoint specification (``udpin:HOST:PORT`` ...) cannot be parsed."""
+    """An endpoint specification (``udpin://HOST:PORT`` ...) cannot be parsed."""
 
 
 class LinkError(OnboardError):

@@ -25,7 +25,7 @@ _READY_LINE = re.compile(rf"^{re.escape(READY)} (?P<fields>.*)$")
 class ReadyLine:
     """What a router's ready line says.
 
-    ``local`` / ``network`` are the endpoints as opened (``udpin:127.0.0.1:41234``);
+    ``local`` / ``network`` are the endpoints as opened (``udpin://127.0.0.1:41234``);
     ``role`` is ``vehicle`` or ``ground``; ``signing`` whether it signs.
     """
 
@@ -90,7 +90,7 @@ def router_argv(
     role
         ``vehicle`` or ``ground``.
     local, network
-        Endpoints (``udpin:127.0.0.1:0`` lets the kernel choose; the ready line says).
+        Endpoints (``udpin://127.0.0.1:0`` lets the kernel choose; the ready line says).
     key
         The key file, or ``None`` to run without signing.
     name, sysid, status_file, status_interval_s

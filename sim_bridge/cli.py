@@ -47,16 +47,14 @@ def _port_pair(text: str) -> tuple[int, int]:
 
 
 def _host_port(text: str) -> tuple[str, int]:
-    """``HOST:PORT``, or the URL form the other commands use (``udp://HOST:PORT``)."""
-    if text.startswith("udp://"):
-        text = text[len("udp://") :]
-    host, sep, port = text.rpartition(":")
+    """``udp://HOST:PORT``, the URL form the other commands use, or the older ``HOST:PORT``."""
+    host, sep, port = text.removeprefix("udp://").rpartition(":")
     try:
         value = int(port)
     except ValueError:
         value = -1
     if not sep or not host or not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected udp://HOST:PORT, got {text!r}")
     return host, value
 
 
@@ -78,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--truth",
         type=_host_port,
-        metavar="HOST:PORT",
-        help="truth channel address (also as udp://HOST:PORT)",
+        metavar="udp://HOST:PORT",
+        help="truth channel address (HOST:PORT too; default: the mission's [emulator.truth], "
+        "127.0.0.1:14650)",
     )
     run.add_argument("--no-truth", action="store_true", help="no truth side channel")
     run.add_argument(

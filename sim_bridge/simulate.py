@@ -478,7 +478,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds, in (0, 3600] (default: the mission's)",
     )
-    parser.add_argument("--seed", type=int, default=None, help="noise and wind seed")
+    parser.add_argument(
+        "--seed", type=int, default=None, help="noise and wind seed (default: [sensors] seed)"
+    )
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
 
 

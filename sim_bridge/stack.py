@@ -155,9 +155,9 @@ class EmulatedStack:
                     *console_command("onboard"),
                     "router",
                     "--fc",
-                    "udpin:127.0.0.1:0",
+                    "udpin://127.0.0.1:0",
                     "--gcs",
-                    f"udpout:127.0.0.1:{gs_ports[i]}",
+                    f"udpout://127.0.0.1:{gs_ports[i]}",
                     "--name",
                     f"router{i + 1}",
                     "--sysid",
@@ -167,7 +167,7 @@ class EmulatedStack:
                     *sec.router_signing(i),
                 ]
                 if self.mirror_base_port is not None:
-                    argv += ["--gcs", f"udpout:127.0.0.1:{self.mirror_base_port + i}"]
+                    argv += ["--gcs", f"udpout://127.0.0.1:{self.mirror_base_port + i}"]
                 r = self._spawn(f"router{i + 1}", argv, essential=False)
                 m = r.wait_line(ROUTER_READY_RE, self.start_timeout_s)
                 fc_ports.append(int(m.group(2)))

@@ -21,7 +21,7 @@ from pathlib import Path
 from aiomqtt import MqttError
 
 from swing_sensor.calibration import compute_calibration
-from swing_sensor.config import SensorConfig, load_config, write_calibration
+from swing_sensor.config import SensorConfig, load_config, serial_address, write_calibration
 from swing_sensor.errors import CalibrationError, ConfigError, NotStillError, SwingSensorError
 from swing_sensor.imu import make_decoder
 from swing_sensor.mqtt_address import ENV_PASSWORD
@@ -40,8 +40,17 @@ EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_NOT_STILL = 0, 1, 2, 3
 def _add_common(p: argparse.ArgumentParser, *, serial: bool = True) -> None:
     p.add_argument("--config", type=Path, help="TOML config file (see deploy/swing-sensor.toml)")
     if serial:
-        p.add_argument("--port", help="IMU serial device (default from config, /dev/ttyUSB0)")
-        p.add_argument("--baud", type=int, help="baud rate (default from config, 115200)")
+        p.add_argument(
+            "--port",
+            metavar="serial:DEV[:BAUD]",
+            help="the IMU's serial port (a bare device path too; default from config, "
+            "serial:/dev/ttyUSB0)",
+        )
+        p.add_argument(
+            "--baud",
+            type=int,
+            help="baud rate, over the one in --port (default from config, 115200)",
+        )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
@@ -147,9 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _config(args: argparse.Namespace) -> SensorConfig:
     config = load_config(args.config)
+    port, baud = getattr(args, "port", None), getattr(args, "baud", None)
+    if port is not None:
+        try:
+            port, addressed_baud = serial_address(port)
+        except ValueError as e:
+            raise ConfigError("--port", str(e)) from None
+        baud = addressed_baud if baud is None else baud
     return config.with_overrides(
-        port=getattr(args, "port", None),
-        baud=getattr(args, "baud", None),
+        port=port,
+        baud=baud,
         broker=getattr(args, "broker", None),
         username=getattr(args, "username", None),
         password_file=getattr(args, "password_file", None),

@@ -35,10 +35,35 @@ __all__ = [
     "load_config",
     "parse_broker_url",
     "render_calibration",
+    "serial_address",
     "write_calibration",
 ]
 
 log = logging.getLogger(__name__)
+
+
+def serial_address(value: object) -> tuple[str, int | None]:
+    """The IMU's device and the baud rate the address names, if it names one.
+
+    ``serial:DEVICE[:BAUD]``, the serial address of every TwinLift command (``serial:///dev/...``
+    too), or a bare device path (``/dev/ttyUSB0``, the older form).
+
+    Raises
+    ------
+    ValueError
+        If it is not a string or names no device.
+    """
+    if not isinstance(value, str):
+        raise ValueError(f"must be a string, got {value!r}")
+    device, baud = value, None
+    if value.startswith("serial:"):
+        device = value.removeprefix("serial:").removeprefix("//")
+        head, sep, tail = device.rpartition(":")
+        if sep and tail.isdigit():
+            device, baud = head, int(tail)
+    if not device:
+        raise ValueError(f"expected serial:DEVICE[:BAUD] or a device path, got {value!r}")
+    return device, baud
 
 
 def _broker_url(value: object) -> str:
@@ -58,9 +83,11 @@ class SensorConfig:
     Attributes
     ----------
     port : str
-        Serial device of the IMU (TTL-USB adapter).
+        Serial device of the IMU (TTL-USB adapter). In a file: ``serial:DEVICE[:BAUD]``
+        (:func:`serial_address`) or the device alone.
     baud : int
-        Serial baud rate (WitMotion default 9600; TwinLift's IMUs run 115200).
+        Serial baud rate (WitMotion default 9600; TwinLift's IMUs run 115200); a ``baud``
+        key wins over the one in ``port``.
     broker : str
         MQTT broker URL, ``mqtt://host:port`` or ``mqtts://host:port`` (TLS).
     topic_prefix : str
@@ -127,9 +154,11 @@ class SensorConfig:
         default = cls()
         broker = t.string("broker", default.broker, non_empty=True)
         t.convert("broker", broker, _broker_url)
+        port = t.string("port", default.port, non_empty=True)
+        device, addressed_baud = t.convert("port", port, serial_address)
         config = cls(
-            port=t.string("port", default.port, non_empty=True),
-            baud=t.integer("baud", default.baud, lo=50),
+            port=device,
+            baud=t.integer("baud", addressed_baud or default.baud, lo=50),
             broker=broker,
             topic_prefix=t.convert("topic_prefix", default.topic_prefix, _topic_prefix),
             client_id=t.string("client_id", default.client_id, non_empty=True),

@@ -105,3 +105,65 @@ def test_sim_bridge_takes_the_truth_address_as_a_url_too():
             14650,
         )
     )
+
+
+@pytest.mark.parametrize(
+    ("given", "written"),
+    [
+        ("udpin:127.0.0.1:14540", "udpin://127.0.0.1:14540"),
+        ("udpout://10.0.0.2:14550", "udpout://10.0.0.2:14550"),
+        ("udp:0.0.0.0:14555", "udpin://0.0.0.0:14555"),  # udp on the fc side listens
+        ("serial:///dev/ttyTHS1", "serial:/dev/ttyTHS1:921600"),
+    ],
+)
+def test_onboard_writes_addresses_in_the_one_syntax(given, written):
+    """What the router prints (ready line, status, errors) is the syntax it is given."""
+    from onboard.endpoints import parse_endpoint
+
+    assert str(parse_endpoint(given, side="fc")) == written
+    assert parse_endpoint(written, side="fc") == parse_endpoint(given, side="fc")
+
+
+@pytest.mark.parametrize(
+    ("argv", "port", "baud"),
+    [
+        (["--port", "serial:/dev/ttyAMA0:9600"], "/dev/ttyAMA0", 9600),
+        (["--port", "serial:///dev/ttyAMA0"], "/dev/ttyAMA0", 115200),
+        (["--port", "/dev/ttyAMA0"], "/dev/ttyAMA0", 115200),  # the older bare device
+        (["--port", "serial:/dev/ttyAMA0:9600", "--baud", "57600"], "/dev/ttyAMA0", 57600),
+    ],
+)
+def test_swing_sensor_takes_the_serial_address(argv, port, baud):
+    from swing_sensor.cli import _config, build_parser
+
+    config = _config(build_parser().parse_args(["calibrate", *argv]))
+    assert (config.port, config.baud) == (port, baud)
+
+
+def test_swing_sensor_config_takes_the_serial_address():
+    from swing_sensor.config import SensorConfig
+    from swing_sensor.errors import ConfigError
+
+    config = SensorConfig.from_dict({"port": "serial:/dev/ttyS0:9600"})
+    assert (config.port, config.baud) == ("/dev/ttyS0", 9600)
+    config = SensorConfig.from_dict({"port": "serial:/dev/ttyS0:9600", "baud": 57600})
+    assert (config.port, config.baud) == ("/dev/ttyS0", 57600)
+    with pytest.raises(ConfigError, match="port"):
+        SensorConfig.from_dict({"port": "serial:"})
+
+
+def test_help_says_each_default_once_and_never_an_empty_one():
+    import argparse
+
+    from twinlift.cli import polish
+
+    parser = argparse.ArgumentParser(prog="x")
+    parser.add_argument("--seconds", type=float, default=2.0, help="how long (default 2)")
+    parser.add_argument("--root", default="", help="stage below this directory")
+    parser.add_argument("--count", type=int, default=3, help="how many")
+    parser.add_argument("--names", default=["a", "b"], help="names, the default a,b")
+    text = " ".join(polish(parser).format_help().split())
+    assert "how long (default 2) " in text and "2.0" not in text
+    assert "stage below this directory " in text and "(default: )" not in text
+    assert "how many (default: 3)" in text
+    assert "['a', 'b']" not in text

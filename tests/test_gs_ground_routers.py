@@ -79,7 +79,7 @@ def test_signed_hop_status_and_a_dead_router_restarted_on_its_port(tmp_path):
             r1 = routers.routers[0]
             assert r1.ready is not None and r1.ready.signing and r1.ready.role == "ground"
             port = r1.ready.network_ports[0]
-            assert port > 0 and r1.network == f"udpin:127.0.0.1:{port}"
+            assert port > 0 and r1.network == f"udpin://127.0.0.1:{port}"
             mavsdk = FakeMavsdk(r1.spec.mavsdk_port)
             vehicle = RouterProcess(
                 ["--fc", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{port}",
@@ -101,7 +101,7 @@ def test_signed_hop_status_and_a_dead_router_restarted_on_its_port(tmp_path):
                 pid = r1.pid
                 os.kill(pid, signal.SIGKILL)
                 await _until(lambda: r1.restarts == 1 and r1.ready is not None, 15, "restart")
-                assert r1.pid != pid and r1.network == f"udpin:127.0.0.1:{port}"
+                assert r1.pid != pid and r1.network == f"udpin://127.0.0.1:{port}"
                 kinds = [e.kind for e in routers.events]
                 assert kinds == ["fault", "info"], list(routers.events)
                 assert "no command reaches vehicle 1" in routers.events[0].message

@@ -47,7 +47,7 @@ def test_endpoint_syntax(text: str, side: str, expected: EndpointSpec) -> None:
         ("udpin:localhost:14540", "IPv4"),
         ("udpout:127.0.0.1:0", "port out of range"),
         ("udpin:127.0.0.1:70000", "port out of range"),
-        ("udpin:127.0.0.1", "expected udpin:HOST:PORT"),
+        ("udpin:127.0.0.1", "expected udpin://HOST:PORT"),
         ("serial:", "expected"),
         ("14540", "expected"),
     ],
@@ -79,7 +79,7 @@ def test_router_table_round_trip() -> None:
     ("table", "key", "problem"),
     [
         ({"fcc": "udpin:127.0.0.1:1"}, "router.fcc", "unknown key (did you mean 'fc'?)"),
-        ({"gcs": ["udpout:127.0.0.1:1", "bogus"]}, "router.gcs[1]", "expected udpin:HOST:PORT"),
+        ({"gcs": ["udpout:127.0.0.1:1", "bogus"]}, "router.gcs[1]", "expected udpin://HOST:PORT"),
         ({"gcs": 5}, "router.gcs", "must be a string or a list of strings, got 5"),
         ({"sysid": 300}, "router.sysid", "300 is outside the allowed range [0, 255]"),
         ({"status_mqtt": "http://x:1"}, "router.status_mqtt", "expected mqtt://HOST:PORT"),
@@ -196,7 +196,7 @@ def test_options_override_the_file(tmp_path: Path) -> None:
     add_router_arguments(parser)
     args = parser.parse_args(["--config", str(path), "--watchdog-timeout", "0.2", "--insecure"])
     cfg = config_from_args(args)
-    assert str(cfg.local) == "udpin:127.0.0.1:5000"
+    assert str(cfg.local) == "udpin://127.0.0.1:5000"
     assert cfg.watchdog.setpoint_timeout_s == 0.2
     assert cfg.watchdog.failsafe is Failsafe.LAND
 
@@ -337,7 +337,7 @@ def test_options_pick_the_role_sides_and_signing(tmp_path: Path) -> None:
     )
     cfg = config_from_args(args)
     assert cfg.role is Role.GROUND
-    assert str(cfg.local) == "udpout:127.0.0.1:5" and str(cfg.network[0]) == "udpin:0.0.0.0:6"
+    assert str(cfg.local) == "udpout://127.0.0.1:5" and str(cfg.network[0]) == "udpin://0.0.0.0:6"
     assert cfg.signing.key == tmp_path / "k" and cfg.link_id == 9
     # --insecure on the command line wins over a key in the file.
     path = tmp_path / "r.toml"

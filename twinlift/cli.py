@@ -37,16 +37,23 @@ def version() -> str:
         return "unknown"
 
 
+#: A help text that already says its default (``(default 2)``, ``the default``...).
+_SAYS_DEFAULT = re.compile(r"\bdefault", re.IGNORECASE)
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown (``(default: ...)``) where there is one worth saying; text kept plain."""
+    """Defaults shown (``(default: ...)``) where there is one worth saying and the text does
+    not say it already; text kept plain."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = plain(action.help or "")
         default = action.default
         if (
             "%(default)" in text
+            or _SAYS_DEFAULT.search(text)
             or default is None
             or default is False
+            or default == ""
             or default == argparse.SUPPRESS
             or not action.option_strings
             or isinstance(action, argparse._VersionAction | argparse._HelpAction)

@@ -3,7 +3,7 @@
 MAVSDK 4 cannot sign MAVLink, so the flight app starts, for vehicle i, the same router
 the vehicles run, in its ground role (``onboard.launch.router_argv``)::
 
-    onboard router --role ground --local udpout:127.0.0.1:M_i --network udpin:HOST:PORT \\
+    onboard router --role ground --local udpout://127.0.0.1:M_i --network udpin://HOST:PORT \\
         --key K_i --sysid i --name gs-q<i> --status-file DIR/gs-q<i>.json --status-interval 0.5
 
 ``--network`` is where vehicle i's router sends (``links.vehicles[i]``); the router
@@ -47,7 +47,6 @@ __all__ = [
     "GroundRouterSpec",
     "GroundRouter",
     "GroundRouters",
-    "network_endpoint",
 ]
 
 #: How long a (re)started router may take to print its ready line.
@@ -68,12 +67,6 @@ class RouterEvent:
     index: int
     kind: Literal["fault", "info"]
     message: str
-
-
-def network_endpoint(url: str) -> str:
-    """The router's endpoint for a ``links.vehicles`` URL: ``udpin://H:P`` -> ``udpin:H:P``."""
-    scheme, _, rest = url.partition("://")
-    return f"{scheme}:{rest}"
 
 
 @dataclass(frozen=True)
@@ -141,7 +134,7 @@ class GroundRouter:
             "router",
             *router_argv(
                 role="ground",
-                local=f"udpout:127.0.0.1:{s.mavsdk_port}",
+                local=f"udpout://127.0.0.1:{s.mavsdk_port}",
                 network=[self.network],
                 key=s.key,
                 name=s.name,
@@ -268,7 +261,7 @@ class GroundRouters:
                 GroundRouterSpec(
                     index=i,
                     name=names[i],
-                    network=network_endpoint(links.vehicles[i]),
+                    network=links.vehicles[i],  # the router reads the URL
                     mavsdk_port=ports[i],
                     key=_path(keys[i]),
                     sysid=links.system_ids[i],
