@@ -538,7 +538,8 @@ def test_sim_and_fly_hand_their_flights_to_the_live_server(monkeypatch, capsys):
 def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
     """``groundstation sim MISSION --foxglove=PORT`` as a user runs it: a client on PORT is
     advertised the flight's channels, receives its messages live (the very ones the log
-    holds), and the flight ends normally with its log written."""
+    holds) and the transport's whole planned path, and the flight ends normally with its log
+    written."""
     from groundstation.flightlog import schema as logschema
     from groundstation.missions import load_mission
     from twinlift.procs import ChildProcess, console_command, free_tcp_port
@@ -556,9 +557,16 @@ def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
     argv = [*console_command("groundstation"), "sim", str(mission), "--no-view"]
     argv += ["--log-dir", str(logs), f"--foxglove={port}"]
     want = {scene.TF_TOPIC, scene.SCENE_TOPIC, logschema.SWING_TOPIC}
+    up_cls = message_class("foxglove.SceneUpdate", scene.DERIVED[1].schema.data)
+    # The scene's reference entities, as they come (the planned path from the transport's start).
+    references: list[Any] = []
 
     def enough(got: dict[str, list[bytes]]) -> bool:
-        return all(len(got.get(topic, [])) >= 5 for topic in want)
+        for data in got.get(scene.SCENE_TOPIC, [])[len(references) :]:
+            entities = up_cls.FromString(data).entities
+            references.append(next((e for e in entities if e.id == "reference"), None))
+        planned = any(r is not None and len(r.lines) == 3 for r in references)
+        return planned and all(len(got.get(topic, [])) >= 5 for topic in want)
 
     with ChildProcess("groundstation sim", argv, cwd=tmp_path) as gs:
         gs.wait_line(f"Foxglove live at ws://127.0.0.1:{port}", 60)
@@ -576,7 +584,6 @@ def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
     assert by_topic[scene.SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
     assert by_topic[logschema.SWING_TOPIC]["schemaName"] == "twinlift.SwingSample"
     tf_cls = message_class("foxglove.FrameTransform", scene.DERIVED[0].schema.data)
-    up_cls = message_class("foxglove.SceneUpdate", scene.DERIVED[1].schema.data)
     tfs = [tf_cls.FromString(d) for d in got[scene.TF_TOPIC]]
     assert {m.parent_frame_id for m in tfs} == {"world"}
     assert {m.child_frame_id for m in tfs} <= {"vehicle1", "vehicle2", "cargo"}
@@ -584,6 +591,11 @@ def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
     assert {"quadrotor1", "quadrotor2"} <= ids
     for d in got[logschema.SWING_TOPIC]:
         assert math.isfinite(json.loads(d)["swing_angle"])
+    # The step's whole path, live: both vehicles (and the cargo) from where they were to the target.
+    path = next(r for r in references if r is not None and len(r.lines) == 3)
+    for line, target in zip(path.lines, (raw["target"]["xi1"], raw["target"]["xi2"]), strict=False):
+        assert len(line.points) == 2
+        assert math.dist(_drawn(line)[-1], target) < 1e-3
 
     (log_path,) = logs.glob("*.mcap")
     log = read_log(log_path)
