@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--duration",
         type=duration_arg(1e7),
-        help="stop after this many sim seconds (finite, > 0)",
+        help="stop after this many sim seconds (finite, > 0; default: run until stopped)",
     )
     run.add_argument("--stats-json", metavar="PATH", help="also write the exit counters here")
     for name, text in (

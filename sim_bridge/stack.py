@@ -496,7 +496,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mirror-base-port",
         type=int,
         metavar="PORT",
-        help="also send vehicle i's MAVLink to 127.0.0.1:PORT+i-1 (QGroundControl, MAVProxy)",
+        help="also send vehicle i's MAVLink to udp://127.0.0.1:PORT+i-1 (QGroundControl, "
+        "MAVProxy; default: no mirror)",
     )
     parser.add_argument("--json", action="store_true", help="print results and Table I as JSON")
     add_realtime_argument(parser)

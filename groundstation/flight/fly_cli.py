@@ -170,7 +170,8 @@ def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
         "--realtime-priority",
         type=int,
         metavar="N",
-        help="run the ground station SCHED_FIFO at priority N (1..99; needs root or CAP_SYS_NICE)",
+        help="run the ground station SCHED_FIFO at priority N (1..99; needs root or "
+        "CAP_SYS_NICE; default: the mission's flight.realtime_priority)",
     )
 
 
