@@ -24,15 +24,23 @@ Usage::
     .venv/bin/python bench/bench_stack.py                 # 100 Hz x 30 s, then 250 Hz x 60 s
     .venv/bin/python bench/bench_stack.py --quick         # 10 s each
     .venv/bin/python bench/bench_stack.py --quick --json before.json
+    .venv/bin/python bench/bench_stack.py --quick --only 100 --profile 25   # where it goes
+
+``--profile N`` runs cProfile on the flight app's event-loop thread over the transport
+and prints its N costliest functions (own time): where the loop's CPU goes. cProfile
+slows Python code by about half again, so its run's CPU figures are not the ones to quote.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import cProfile
+import io
 import json
 import math
 import os
+import pstats
 import sys
 import tempfile
 import time
@@ -226,8 +234,9 @@ def pct(a: Any, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]:
+async def one_run(mission: Any, log_dir: Path, insecure: bool, profile: int = 0) -> dict[str, Any]:
     marks: dict[str, Any] = {}
+    profiler = cProfile.Profile() if profile else None
 
     def on_runner(runner: Any, _stack: Any) -> None:
         async def watch() -> None:
@@ -235,8 +244,12 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
                 await asyncio.sleep(0.05)  # coarse: a poll must not cost the loop it measures
             marks["t0"], marks["cpu0"] = time.monotonic(), snapshot_cpu()
             marks["thr0"] = thread_cpu(os.getpid())
+            if profiler is not None:
+                profiler.enable()  # this thread only: the event loop's
             while runner.phase == "transport":
                 await asyncio.sleep(0.05)  # coarse: a poll must not cost the loop it measures
+            if profiler is not None:
+                profiler.disable()
             marks["t1"], marks["cpu1"] = time.monotonic(), snapshot_cpu()
             marks["thr1"] = thread_cpu(os.getpid())
 
@@ -257,6 +270,12 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool) -> dict[str, Any]
         raise SystemExit(f"bench: flight did not reach transport: {result.outcome} {result.reason}")
     wall = marks["t1"] - marks["t0"]
     procs = cpu_by_role(marks["cpu0"], marks["cpu1"], wall)
+    if profiler is not None:
+        out = io.StringIO()
+        stats = pstats.Stats(profiler, stream=out).strip_dirs().sort_stats("tottime")
+        stats.print_stats(profile)
+        print(f"\nevent-loop thread, {wall:.1f} s of transport, costliest own time:")
+        print(out.getvalue().split("\n", 6)[-1] if "ncalls" in out.getvalue() else out.getvalue())
 
     log = read_log(result.log_path)
     t0 = t1 = None
@@ -462,6 +481,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--grace", type=float, default=1.0, metavar="S", help="policy stale_grace_s (default 1)"
     )
+    p.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        metavar="N",
+        help="cProfile the event-loop thread over the transport; print its N costliest functions",
+    )
     args = p.parse_args(argv)
     runs = [(100.0, 10.0 if args.quick else 30.0), (250.0, 10.0 if args.quick else 60.0)]
     if args.only:
@@ -477,7 +503,9 @@ def main(argv: list[str] | None = None) -> int:
             mission = bench_mission(args.mission, rate, dur, Path(tmp), args.grace, control)
             print(f"(load average {os.getloadavg()[0]:.2f} before the {rate:g} Hz run)", flush=True)
             log_dir = Path(args.log_dir) if args.log_dir else Path(tmp)
-            results[f"{rate:g}"] = twinlift_aio.run(one_run(mission, log_dir, args.insecure))
+            results[f"{rate:g}"] = twinlift_aio.run(
+                one_run(mission, log_dir, args.insecure, args.profile)
+            )
     print(f"\nevent loop: {twinlift_aio.event_loop_kind()}")
     show(results)
     for k, r in results.items():

@@ -10,8 +10,9 @@ asks for OFFBOARD again (a signed router lets a fresh signed stream take over af
 a trip; an ``--insecure`` one never does, and the flight ends), ramps back to the
 target the loop held when the link went -- or, inside a transport whose reference
 still moves, plans that reference again from where the vehicles hold -- and hands
-the flight back to the phase it interrupted. Links not back within ``policy.resume_timeout_s`` end the flight in
-``policy.abort_action`` (the vehicles keep holding on their own meanwhile).
+the flight back to the phase it interrupted. Links not back within
+``policy.resume_timeout_s`` end the flight in ``policy.abort_action`` (the vehicles
+keep holding on their own meanwhile).
 """
 
 from __future__ import annotations
