@@ -408,7 +408,16 @@ def test_a_dead_ground_router_is_restarted_and_the_flight_resumes(tmp_path):
             if "--role" in Path(f"/proc/{pid}/cmdline").read_text()
         ]
         assert len(routers) == 2, routers
-        os.kill(routers[0], signal.SIGKILL)
+        # Frozen first, until vehicle 1's own router has held it (a kill alone races the
+        # restart, 0.2-0.45 s, against that router's 0.3 s watchdog), then killed.
+        os.kill(routers[0], signal.SIGSTOP)
+        try:
+            t_stop = time.monotonic()
+            while not obs.seen(1, lambda m, _s: m != OFFBOARD_MAIN, t_stop):
+                assert time.monotonic() < t_stop + 10, "vehicle 1 was never held"
+                time.sleep(0.01)
+        finally:
+            os.kill(routers[0], signal.SIGKILL)
         assert station.finish(120) == 0, station.tail()
         doc = station.json()
     assert doc["outcome"] == "completed" and "recover" in doc["phases"], doc
