@@ -271,6 +271,9 @@ def ready_line(router: Router) -> str:
     else:
         sides = f"local={local} network={network}"
     signing = "on" if router.hop.enabled else "off"
+    bound = router.local_socket
+    if router.role is Role.GROUND and bound is not None:
+        sides += f" local_socket={bound[0]}:{bound[1]}"
     return f"{READY} {sides} role={router.role.value} signing={signing}"
 
 

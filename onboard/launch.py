@@ -33,6 +33,8 @@ class ReadyLine:
     local: str
     network: tuple[str, ...]
     signing: bool
+    #: ground role: where its local socket is bound (frames sent there are signed, sent on)
+    local_socket: tuple[str, int] | None = None
 
     @property
     def local_port(self) -> int:
@@ -63,11 +65,14 @@ def parse_ready_line(line: str) -> ReadyLine | None:
     network = fields.get("gcs") or fields.get("network")
     if local is None or network is None:
         return None
+    bound = fields.get("local_socket", "")
+    host, _, port = bound.rpartition(":")
     return ReadyLine(
         role=fields.get("role", "vehicle"),
         local=local,
         network=tuple(network.split(",")),
         signing=fields.get("signing") == "on",
+        local_socket=(host, int(port)) if host and port.isdigit() else None,
     )
 
 

@@ -237,6 +237,16 @@ class Router:
         return self._local.address
 
     @property
+    def local_socket(self) -> tuple[str, int] | None:
+        """Where the local UDP endpoint's socket is bound (an ``udpout``'s port too), or None.
+
+        Another local program may send frames there: the ground role signs them as MAVSDK's
+        (the station's own setpoint sender, :mod:`groundstation.flight.setpoint_wire`).
+        """
+        bound = getattr(self._local, "local_socket", None)
+        return (str(bound[0]), int(bound[1])) if bound else None
+
+    @property
     def network_addresses(self) -> list[str]:
         """The network endpoints as opened."""
         return [n.address for n in self._network]

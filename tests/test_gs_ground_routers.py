@@ -19,6 +19,7 @@ from support.mavfakes import FakeAutopilot, RouterProcess, key_file
 from groundstation.flight.config import FlightConfigError, LinksConfig
 from groundstation.flight.ground_routers import GroundRouters
 from groundstation.flight.link_health import LinkHealth
+from groundstation.flight.setpoint_wire import SetpointSocket
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -85,7 +86,7 @@ def test_signed_hop_status_and_a_dead_router_restarted_on_its_port(tmp_path):
                 ["--fc", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{port}",
                  "--key", str(k1), "--sysid", "1", "--status-interval", "0.2"]
             )  # fmt: skip
-            with vehicle, FakeAutopilot(vehicle.fc_port, sysid=1):
+            with vehicle, FakeAutopilot(vehicle.fc_port, sysid=1) as fc:
                 await _until(lambda: mavsdk.drain() >= 3, 10, "heartbeats through both routers")
                 await _until(
                     lambda: r1.status is not None and r1.status["from_network"]["frames"] > 10,
@@ -108,6 +109,22 @@ def test_signed_hop_status_and_a_dead_router_restarted_on_its_port(tmp_path):
                 # The vehicle's router accepts the new one: frames flow again.
                 before = mavsdk.drain()
                 await _until(lambda: mavsdk.drain() >= before + 3, 10, "heartbeats after restart")
+                # The loop's own setpoints go to the router's local socket (a new one after
+                # the restart), are signed, verified and reach the autopilot.
+                assert r1.setpoint_address() is not None
+                out = SetpointSocket(r1.setpoint_address, 245, 1)
+                await _until(
+                    lambda: (
+                        out.send((1.0, 0.0, 0.0, 0.0), 0.25)
+                        and any(
+                            m.msg.get_type() == "SET_ATTITUDE_TARGET" and m.msg.thrust == 0.25
+                            for m in list(fc.received)
+                        )
+                    ),
+                    10,
+                    "a setpoint from the loop's socket at the autopilot",
+                )
+                out.close()
             mavsdk.close()
         assert not any(r.alive for r in routers.routers)
         assert not (tmp_path / "gs" / "gs-q1.json").with_suffix(".json.tmp").exists()

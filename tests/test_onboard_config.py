@@ -396,4 +396,10 @@ def test_launch_helpers_build_the_command_and_read_the_ready_line(tmp_path: Path
         "role=ground signing=off"
     )
     assert ground is not None and not ground.signing and ground.network_ports == [14540]
+    assert ground.local_socket is None  # an older router: no setpoint socket to send to
+    bound = parse_ready_line(
+        "onboard: ready local=udpout://127.0.0.1:14640 network=udpin://0.0.0.0:14540 "
+        "local_socket=127.0.0.1:40001 role=ground signing=on"
+    )
+    assert bound is not None and bound.local_socket == ("127.0.0.1", 40001)
     assert parse_ready_line("onboard: something else") is None

@@ -159,6 +159,14 @@ class GroundRouter:
     def pid(self) -> int | None:
         return None if self.child is None else self.child.pid
 
+    def setpoint_address(self) -> tuple[str, int] | None:
+        """Where the loop sends its setpoints (this router's local socket), None while down.
+
+        A restarted router binds a new port: asked at every send.
+        """
+        ready = self.ready
+        return ready.local_socket if ready is not None and self.alive else None
+
     def exit_note(self) -> str:
         """How the child ended, with its last lines."""
         child = self.child

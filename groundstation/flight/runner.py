@@ -128,11 +128,13 @@ async def open_links(
     limits = limits or LimitsConfig()
     async with contextlib.AsyncExitStack() as stack:
         urls = list(links.vehicles)
+        setpoints = None
         if links.ground_routers:
             routers = await stack.enter_async_context(GroundRouters(links))
             if on_routers is not None:
                 on_routers(routers)
             urls = routers.mavsdk_urls
+            setpoints = [r.setpoint_address for r in routers.routers]
         vehicles = await stack.enter_async_context(
             VehicleLinks(
                 urls,
@@ -143,6 +145,7 @@ async def open_links(
                 max_speed_mps=limits.max_speed_mps,
                 max_accel_mps2=limits.max_accel_mps2,
                 frames=frames,
+                setpoint_addresses=setpoints,
             )
         )
         swing = await stack.enter_async_context(

@@ -41,6 +41,7 @@ from groundstation.core.frames import ned_to_enu, q_enu_flu_to_ned_frd, q_ned_fr
 from groundstation.core.local_frame import IDENTITY, LocalFrame
 from groundstation.errors import GroundStationError
 from groundstation.flight.plausibility import Implausible, TelemetryPlausibility
+from groundstation.flight.setpoint_wire import SetpointSocket
 from groundstation.flight.vehicle_messages import VehicleMessages
 from twinlift.px4 import BASE_MODE_CUSTOM_ARMED, FlightMode
 
@@ -250,6 +251,10 @@ class VehicleLink:
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
         self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
+        #: Setpoints with nowhere to go (the ground router between a death and its restart).
+        self.setpoints_unsent = 0
+        #: The loop's own sender to the ground router (None: through MAVSDK).
+        self.setpoint_socket: SetpointSocket | None = None
         #: Called (on MAVSDK's thread) after each position sample: wakes a locked tick.
         self.on_sample: Callable[[], None] | None = None
         self.plausibility = plausibility or TelemetryPlausibility()
@@ -410,22 +415,28 @@ class VehicleLink:
         VehicleLinkError
             If the values are not finite / out of range, or MAVSDK refuses to send.
         """
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
-
         if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
             raise VehicleLinkError(f"vehicle {self.index + 1}: thrust {thrust!r} outside 0..1")
         if len(q_enu_flu) != 4 or not all(math.isfinite(c) for c in q_enu_flu):
             raise VehicleLinkError(f"vehicle {self.index + 1}: bad quaternion {q_enu_flu!r}")
         q_ned_frd = wire_attitude(q_enu_flu, self.frame)
+        stamp_ms = int(round(stamp_s * 1e3)) & 0xFFFFFFFF
+        out = self.setpoint_socket
+        if out is not None:
+            if out.send(q_ned_frd, thrust, stamp_ms):
+                self.setpoints_sent += 1
+            else:
+                self.setpoints_unsent += 1
+            return time.monotonic()
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
+
         msg = MavlinkMessage(
             "SET_ATTITUDE_TARGET",
             0,
             0,
             self.system_id,
             1,
-            _setpoint_json(
-                self.system_id, q_ned_frd, thrust, int(round(stamp_s * 1e3)) & 0xFFFFFFFF
-            ),
+            _setpoint_json(self.system_id, q_ned_frd, thrust, stamp_ms),
         )
         try:
             self._direct.send_message(msg)
@@ -546,6 +557,8 @@ class VehicleLink:
     def close(self) -> None:
         """Unsubscribe (plugins are destroyed with the Mavsdk instance)."""
         self.messages.close()
+        if self.setpoint_socket is not None:
+            self.setpoint_socket.close()
         for unsubscribe, handle in self._handles:
             with contextlib.suppress(Exception):  # best effort on the way out
                 unsubscribe(handle)
@@ -567,6 +580,10 @@ class VehicleLinks:
         Rate asked for position/velocity and attitude.
     should_stop
         Polled while waiting: a non-empty reason (an operator stop) ends the wait.
+    setpoint_addresses
+        Per vehicle, where its ground router's local socket is now: setpoints are then
+        packed and sent from the loop's own socket (:mod:`~.setpoint_wire`), not by
+        MAVSDK; None: through MAVSDK (no ground routers of ours).
 
     Examples
     --------
@@ -585,8 +602,10 @@ class VehicleLinks:
         max_speed_mps: float = 10.0,
         max_accel_mps2: float = 40.0,
         frames: Sequence[LocalFrame] = (IDENTITY, IDENTITY),
+        setpoint_addresses: Sequence[Callable[[], tuple[str, int] | None]] | None = None,
     ) -> None:
         self.frames = list(frames)
+        self.setpoint_addresses = setpoint_addresses
         self.should_stop = should_stop
         self.max_speed_mps = max_speed_mps
         self.max_accel_mps2 = max_accel_mps2
@@ -605,9 +624,8 @@ class VehicleLinks:
 
         # MAVSDK logs to stdout unless a callback claims the messages.
         mavsdk.log_subscribe(lambda *_a: True)
-        self._mavsdk = Mavsdk(
-            Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        )
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
         try:
             for url in self.urls:
                 try:
@@ -631,6 +649,11 @@ class VehicleLinks:
             ]
             for v in self.vehicles:
                 v.set_rates(self.telemetry_rate_hz)
+                if self.setpoint_addresses is not None:
+                    # MAVSDK's system id: the vehicle's router sees one ground station.
+                    v.setpoint_socket = SetpointSocket(
+                        self.setpoint_addresses[v.index], int(config.system_id), v.system_id
+                    )
         except BaseException:
             self._destroy()
             raise
