@@ -11,7 +11,10 @@ setpoint and the call's own wall time:
   setpoint every 50 ms on its own thread, so a frozen loop keeps the vehicle flying
   (breaks "no tick, no setpoint");
 * ``pymavlink``: packed by pymavlink and sent from our own UDP socket, bypassing MAVSDK
-  (a second MAVLink peer beside MAVSDK: its own sequence numbers and source port).
+  (a second MAVLink peer beside MAVSDK: its own sequence numbers and source port);
+* ``own-socket``: what the flight app does since: packed by
+  :mod:`groundstation.flight.setpoint_wire` (one ``struct.pack``, the X.25 checksum) and
+  sent from its own socket (to the ground router, which signs it).
 
 Usage::
 
@@ -30,6 +33,8 @@ import textwrap
 import time
 
 import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent.parent))
 
 PEER = textwrap.dedent(
     """
@@ -141,6 +146,13 @@ def main(argv: list[str] | None = None) -> int:
     def offboard_set() -> None:
         offboard.set_attitude(Attitude(1.0, 2.0, 3.0, 0.5))
 
+    from groundstation.flight.setpoint_wire import SetpointSocket
+
+    own = SetpointSocket(lambda: ("127.0.0.1", peer_port), 245, 1)
+
+    def own_socket() -> None:
+        own.send(q, 0.5)
+
     def pymav() -> None:
         msg = link.set_attitude_target_encode(0, 1, 1, 7, q, 0.0, 0.0, 0.0, 0.5)
         sock.sendto(msg.pack(link), ("127.0.0.1", peer_port))
@@ -149,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         ("direct-json", direct_json),
         ("direct-fstring", direct_fstring),
         ("pymavlink", pymav),
+        ("own-socket", own_socket),
         ("offboard", offboard_set),
     ]
     print(f"load average {os.getloadavg()}; {args.n} setpoints at {args.rate:g} Hz per way")
