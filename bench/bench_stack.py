@@ -25,6 +25,8 @@ Usage::
     .venv/bin/python bench/bench_stack.py --quick         # 10 s each
     .venv/bin/python bench/bench_stack.py --quick --json before.json
     .venv/bin/python bench/bench_stack.py --quick --only 100 --profile 25   # where it goes
+    .venv/bin/python bench/bench_stack.py --quick --only 100 --controller antiswing \\
+        --swing-deg 10 --lock none --predict off          # control quality: unlocked, raw
 
 ``--profile N`` runs cProfile on the flight app's event-loop thread over the transport
 and prints its N costliest functions (own time): where the loop's CPU goes. cProfile
@@ -215,6 +217,7 @@ def bench_mission(
     workdir: Path,
     grace_s: float,
     control: dict[str, Any] | None = None,
+    swing_deg: float = 0.0,
 ) -> Any:
     """Hold the start formation for ``duration_s`` at ``rate_hz``; a loaded machine's late
     sample is measured, not flown into the hold: stale inputs get ``grace_s`` (still a
@@ -223,6 +226,8 @@ def bench_mission(
     raw = json.loads(json.dumps(base.raw))
     raw.setdefault("policy", {}).update({"stale_grace_s": grace_s, "stale_swing": "continue"})
     raw["control"].update(control or {})
+    if swing_deg:
+        raw["start"]["theta_s_deg"] = swing_deg  # released swinging: what the loop damps
     path = workdir / f"bench_stack_{rate_hz:g}.toml"
     path.write_text(dump_toml(raw))
     return load_mission(path)
@@ -234,7 +239,9 @@ def pct(a: Any, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-async def one_run(mission: Any, log_dir: Path, insecure: bool, profile: int = 0) -> dict[str, Any]:
+async def one_run(
+    mission: Any, log_dir: Path, insecure: bool, profile: int = 0, controller: str = "adaptive"
+) -> dict[str, Any]:
     marks: dict[str, Any] = {}
     profiler = cProfile.Profile() if profile else None
 
@@ -258,7 +265,7 @@ async def one_run(mission: Any, log_dir: Path, insecure: bool, profile: int = 0)
     load0 = os.getloadavg()
     result = await fly_emulated(
         mission,
-        "adaptive",
+        controller,
         log_dir=log_dir,
         view=False,
         on_runner=on_runner,
@@ -481,6 +488,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--grace", type=float, default=1.0, metavar="S", help="policy stale_grace_s (default 1)"
     )
+    p.add_argument("--controller", default="adaptive", help="who holds the formation")
+    p.add_argument(
+        "--swing-deg",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="start with the cargo swung this far (what locking and prediction buy shows)",
+    )
     p.add_argument(
         "--profile",
         type=int,
@@ -500,11 +515,13 @@ def main(argv: list[str] | None = None) -> int:
                 control["lock"] = args.lock
             if args.predict:
                 control["predict"] = args.predict == "on"
-            mission = bench_mission(args.mission, rate, dur, Path(tmp), args.grace, control)
+            mission = bench_mission(
+                args.mission, rate, dur, Path(tmp), args.grace, control, args.swing_deg
+            )
             print(f"(load average {os.getloadavg()[0]:.2f} before the {rate:g} Hz run)", flush=True)
             log_dir = Path(args.log_dir) if args.log_dir else Path(tmp)
             results[f"{rate:g}"] = twinlift_aio.run(
-                one_run(mission, log_dir, args.insecure, args.profile)
+                one_run(mission, log_dir, args.insecure, args.profile, args.controller)
             )
     print(f"\nevent loop: {twinlift_aio.event_loop_kind()}")
     show(results)
