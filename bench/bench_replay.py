@@ -8,8 +8,10 @@ Run: ``.venv/bin/python bench/bench_replay.py [--minutes 60] [--log PATH] [--kee
    unless ``--log`` names an existing one.
 2. Runs ``flight_tables`` (what ``groundstation replay`` and the end of ``fly`` run) in a
    fresh process and prints its wall time, the log's size, MB of log per second and the
-   process's peak resident memory (``ru_maxrss``), against the goals: <= 200 MB for a
-   1-hour log, >= 30 MB/s.
+   process's peak resident memory, against the goals: <= 200 MB for a 1-hour log,
+   >= 30 MB/s. The peak is the process's own high-water mark (``VmHWM``, Linux):
+   ``ru_maxrss`` of a child starts at its parent's resident size at the fork (Linux keeps
+   it across ``exec``), here the writer's, which is what "imports alone" showed.
 """
 
 from __future__ import annotations
@@ -53,17 +55,30 @@ def write_log(path: Path, minutes: float, seed: int = 0) -> int:
     return ticks
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB (``VmHWM``; else ``ru_maxrss``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _measure(path: str) -> None:
     from groundstation.flightlog.replay import flight_tables
 
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     r = flight_tables(path)
-    wall = time.perf_counter() - t
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+    rss_mb = peak_rss_mb()
     print(
         json.dumps(
             {
                 "wall_s": wall,
+                "cpu_s": cpu,
                 "peak_rss_mb": rss_mb,
                 "rms_mm": r.tables["measured"].to_json().get("rms_tracking_mm"),
             }
@@ -94,12 +109,13 @@ def main() -> int:
         [
             sys.executable,
             "-c",
-            "import groundstation.flightlog.replay, resource; "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)",
+            "import groundstation.flightlog.replay, bench_replay; "
+            "print(bench_replay.peak_rss_mb())",
         ],
         capture_output=True,
         text=True,
         check=True,
+        cwd=Path(__file__).resolve().parent,
     )
     p = subprocess.run(
         [sys.executable, __file__, "--measure", str(path)], capture_output=True, text=True
@@ -111,7 +127,8 @@ def main() -> int:
     rate = size_mb / r["wall_s"]
     print(
         f"log {size_mb:.1f} MB; flight_tables {r['wall_s']:.2f} s = {rate:.1f} MB/s "
-        f"(goal >= 30); peak RSS {r['peak_rss_mb']:.0f} MB (goal <= 200 for 1 h; "
+        f"(goal >= 30; CPU {r['cpu_s']:.2f} s = {size_mb / r['cpu_s']:.1f} MB per CPU s); "
+        f"peak RSS {r['peak_rss_mb']:.0f} MB (goal <= 200 for 1 h; "
         f"imports alone {float(base.stdout):.0f} MB)"
     )
     print(

@@ -101,3 +101,98 @@ def test_a_truncated_log_falls_back_to_read_log(tmp_path):
         read_columns(cut, TABLE_FIELDS)
     log = read_for_tables(cut)
     assert not log.complete and "truncated" in (log.note or "")
+
+
+def _write_mcap(path, messages, *, chunk_size, index=True, statistics=True, compact=True):
+    """A JSON MCAP file written with the mcap library directly (chunking chosen here);
+    compact JSON as the recorder writes, else with spaces (the locator leaves it to a whole
+    decode)."""
+    import json
+
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    with open(path, "wb") as f:
+        w = Writer(
+            f,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL if index else IndexType.NONE,
+            use_statistics=statistics,
+            use_summary_offsets=statistics,
+        )
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        ids = {}
+        for i, (topic, t, msg) in enumerate(messages):
+            if topic not in ids:
+                ids[topic] = w.register_channel(topic, "json", sid)
+            seps = (",", ":") if compact else (", ", ": ")
+            data = msg if isinstance(msg, bytes) else json.dumps(msg, separators=seps).encode()
+            w.add_message(ids[topic], log_time=t, data=data, publish_time=t, sequence=i)
+        w.finish()
+
+
+def _messages(n=900):
+    rng = np.random.default_rng(2)
+    out = []
+    for k in range(n):
+        t = 1_000 + k * 10_000_000
+        pos = rng.normal(size=3).tolist() if k % 37 else None  # null now and then
+        out.append(("/vehicle1/telemetry", t, {"position": pos, "note": {"position": [0, k]}}))
+        out.append(("/swing/sample", t + 1, {"swing_angle": float(rng.normal()), "s": "[{"}))
+        sp = [{"tilt_deg": float(k), "q": [1, 0, 0, 0]}] if k % 5 else []
+        out.append(("/control/output", t + 2, {"setpoints": sp, "thrust_vectors": [k] * 6}))
+    return out
+
+
+@pytest.mark.parametrize(
+    "how",
+    [
+        {"chunk_size": 4000},  # chunk boundaries inside every channel's run of messages
+        {"chunk_size": 4000, "index": False},  # no message indexes: record by record
+        {"chunk_size": 1 << 20, "statistics": False},  # no counts: the columns grow
+        {"chunk_size": 4000, "compact": False},  # JSON with spaces: decoded whole
+    ],
+)
+def test_columns_equal_read_log_across_chunks(tmp_path, how):
+    path = tmp_path / "f.mcap"
+    _write_mcap(path, _messages(), **how)
+    fields = {
+        "/vehicle1/telemetry": ("position", "note.position"),
+        "/swing/sample": ("swing_angle",),
+        "/control/output": ("setpoints.0.tilt_deg", "thrust_vectors", "setpoints.1.tilt_deg"),
+    }
+    full, cols = read_log(path), read_columns(path, fields)
+    for topic, names in fields.items():
+        a, b = full.topic(topic), cols.topic(topic)
+        np.testing.assert_array_equal(a.log_time_ns, b.log_time_ns)
+        for f in names:
+            np.testing.assert_array_equal(a.field(f), b.field(f), err_msg=f"{topic} {f}")
+
+
+def test_messages_that_are_not_json_objects_are_counted_and_skipped(tmp_path):
+    path = tmp_path / "f.mcap"
+    msgs = _messages(50)
+    msgs[4] = ("/swing/sample", msgs[4][1], b"not json{")
+    msgs[10] = ("/swing/sample", msgs[10][1], b"[1, 2]")
+    _write_mcap(path, msgs, chunk_size=1 << 20)
+    full, cols = read_log(path), read_columns(path, {"/swing/sample": ("swing_angle",)})
+    assert cols.decode_errors == full.decode_errors == 2
+    a, b = full.topic("/swing/sample"), cols.topic("/swing/sample")
+    assert len(b) == 48
+    np.testing.assert_array_equal(a.log_time_ns, b.log_time_ns)
+    np.testing.assert_array_equal(a.field("swing_angle"), b.field("swing_angle"))
+
+
+def test_a_damaged_chunk_falls_back_to_read_log_which_names_it(tmp_path):
+    path = tmp_path / "f.mcap"
+    _write_mcap(path, _messages(300), chunk_size=4000)
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 64] = b"\xff" * 64  # inside a compressed chunk
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(ColumnsUnavailableError):
+        read_columns(bad, {"/swing/sample": ("swing_angle",)})
+    log = read_for_tables(bad)  # what read_log recovers, and says so
+    assert log.topic("/swing/sample").log_time_ns.size > 0

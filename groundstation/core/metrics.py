@@ -33,14 +33,15 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "Columns",
     "FlightMetrics",
     "TableOne",
     "anti_swing_time",
@@ -57,6 +58,106 @@ ERROR_WINDOW_S = (6.0, 17.0)
 ARRIVAL_POSITION_M = 0.05
 #: ... and the swing within this angle, from then on.
 ARRIVAL_SWING_DEG = 2.0
+
+
+Vec = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Columns:
+    """An ``(N, width)`` signal given a column at a time.
+
+    A long flight's per-row signals (the reference, the thrust vectors, each ``(N, 6)``)
+    need then never exist whole: replay interpolates each column when it is asked for.
+    Every metric here is computed a column at a time, with the same sums, in the same
+    order, as on the whole array.
+
+    Attributes
+    ----------
+    width
+        Columns.
+    column
+        Column ``j``, ``(N,)``.
+    rows
+        The rows at the given indices, ``(len(index), width)``.
+    fresh
+        ``column`` makes a new array each time (the metrics may overwrite it).
+    """
+
+    width: int
+    column: Callable[[int], Vec]
+    rows: Callable[[NDArray[np.intp]], Vec]
+    fresh: bool = False
+
+    @staticmethod
+    def of(signal: ArrayLike | Columns, width: int | None = None) -> Columns:
+        """``signal`` as columns (an array: ``(N, width)``, a 1-D one a single column)."""
+        if isinstance(signal, Columns):
+            return signal
+        a = np.asarray(signal, dtype=float)
+        if width is not None:
+            a = a.reshape(-1, width)
+        elif a.ndim != 2:
+            a = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
+        return Columns(a.shape[1], lambda j: a[:, j], lambda index: a[index])
+
+    @staticmethod
+    def nan(n: int, width: int) -> Columns:
+        """``width`` columns of ``n`` NaN (a signal not recorded), made only when asked for."""
+        return Columns(
+            width,
+            lambda j: np.full(n, math.nan),
+            lambda index: np.full((len(index), width), math.nan),
+            fresh=True,
+        )
+
+
+def _abs_deg(angle_rad: ArrayLike) -> Vec:
+    """``np.abs(np.degrees(angle_rad))`` with one temporary, not two."""
+    a: Vec = np.degrees(np.asarray(angle_rad, dtype=float))
+    np.abs(a, out=a)
+    return a
+
+
+def _sq_sum(width: int, diff: Callable[[int], Vec]) -> Vec:
+    """``np.sum(d ** 2, axis=1)`` of the ``(N, width)`` differences ``d`` given a column at a
+    time (``diff(j)``, a new array): no ``(N, width)`` temporaries, the same sums (numpy adds
+    fewer than 8 terms per row left to right, as here)."""
+    assert width < 8, "numpy sums 8 or more terms pairwise"
+    out = diff(0)
+    np.square(out, out=out)
+    for j in range(1, width):
+        d = diff(j)
+        np.square(d, out=d)
+        out += d
+    return out
+
+
+def _minus(a: Vec | np.float64, b: Columns, j: int) -> Vec:
+    """``a - b.column(j)``, into the column when it is a new array (one N-sized array less)."""
+    c = b.column(j)
+    out: Vec = np.subtract(a, c, out=c) if b.fresh else np.subtract(a, c)
+    return out
+
+
+def _row_sq(a: Vec, b: Columns, first: int = 0) -> Vec:
+    """``np.sum((a - b[:, first:first + k]) ** 2, axis=1)`` for ``a`` of ``k`` columns."""
+    return _sq_sum(a.shape[1], lambda j: _minus(a[:, j], b, first + j))
+
+
+def _nanmin(c: Columns) -> float:
+    """``np.nanmin`` of all the columns (NaN when none is finite)."""
+    lows = []
+    for j in range(c.width):
+        col = c.column(j)
+        if np.any(np.isfinite(col)):
+            lows.append(float(np.nanmin(col)))
+    return min(lows) if lows else math.nan
+
+
+def _max(c: Columns) -> float:
+    """``np.max`` of all the columns (NaN as soon as one value is)."""
+    return float(np.max([np.max(c.column(j)) for j in range(c.width)]))
 
 
 @dataclass(frozen=True)
@@ -91,7 +192,7 @@ def anti_swing_time(
 ) -> float | None:
     """Earliest time from which |theta_s| < threshold for the rest of the record."""
     t = np.asarray(t, dtype=float)
-    a = np.abs(np.degrees(np.asarray(swing_angle_rad, dtype=float)))
+    a = _abs_deg(swing_angle_rad)
     if t.size == 0:
         return None
     above = np.nonzero(a >= threshold_deg)[0]
@@ -119,10 +220,13 @@ def arrival_time(
     ts = np.asarray(t, dtype=float)
     if ts.size == 0:
         return None
-    e1 = np.linalg.norm(np.asarray(xi1, dtype=float).reshape(-1, 3) - np.asarray(xi1_d), axis=1)
-    e2 = np.linalg.norm(np.asarray(xi2, dtype=float).reshape(-1, 3) - np.asarray(xi2_d), axis=1)
-    swing = np.abs(np.degrees(np.asarray(swing_angle_rad, dtype=float)))
-    ok = (e1 <= position_m) & (e2 <= position_m) & (swing <= swing_deg)
+    # One condition at a time, each signal dropped once compared (a long record's would
+    # be several N-sized arrays at once); np.linalg.norm(x, axis=1) is the root of the
+    # same sums as _row_sq's.
+    ok = _abs_deg(swing_angle_rad) <= swing_deg
+    for xi, d in ((xi1, xi1_d), (xi2, xi2_d)):
+        e = _row_sq(np.asarray(xi, dtype=float).reshape(-1, 3), Columns.of(d, 3))
+        ok &= np.sqrt(e, out=e) <= position_m
     bad = np.nonzero(~ok)[0]
     if bad.size == 0:
         return float(ts[0])
@@ -164,12 +268,12 @@ def flight_metrics(
     xi2: ArrayLike,
     xi1_target: ArrayLike,
     xi2_target: ArrayLike,
-    xi_d: ArrayLike,
+    xi_d: ArrayLike | Columns,
     *,
-    cable_tensions: ArrayLike,
-    tilt_deg: ArrayLike,
-    thrust: ArrayLike,
-    thrust_vectors: ArrayLike,
+    cable_tensions: ArrayLike | Columns,
+    tilt_deg: ArrayLike | Columns,
+    thrust: ArrayLike | Columns,
+    thrust_vectors: ArrayLike | Columns,
 ) -> FlightMetrics:
     """:class:`FlightMetrics` from time series (all on the times ``t``).
 
@@ -179,38 +283,36 @@ def flight_metrics(
         Vehicle positions.
     xi1_target, xi2_target : array_like, (3,)
         Where the transport ends.
-    xi_d : array_like, (N, 6)
+    xi_d : array_like or Columns, (N, 6)
         The reference the controller was given, at the same times.
-    cable_tensions, tilt_deg, thrust : array_like, (N, 2)
+    cable_tensions, tilt_deg, thrust : array_like or Columns, (N, 2)
         Per cable / vehicle: tension (N), commanded tilt (deg), normalised thrust.
-    thrust_vectors : array_like, (N, 6)
+    thrust_vectors : array_like or Columns, (N, 6)
         The controller's output.
     """
     ts = np.asarray(t, dtype=float)
     theta = np.asarray(swing_angle_rad, dtype=float)
     p1 = np.asarray(xi1, dtype=float).reshape(-1, 3)
     p2 = np.asarray(xi2, dtype=float).reshape(-1, 3)
-    ref = np.asarray(xi_d, dtype=float).reshape(-1, 6)
+    ref = Columns.of(xi_d, 6)
     if ts.size == 0:
         nan = math.nan
         return FlightMetrics(None, 0.0, (nan, nan), nan, nan, nan, nan)
     dt = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
-    above = np.abs(np.degrees(theta)) >= SWING_THRESHOLD_DEG
-    rms1 = float(np.sqrt(np.mean(np.sum((p1 - ref[:, :3]) ** 2, axis=1))))
-    rms2 = float(np.sqrt(np.mean(np.sum((p2 - ref[:, 3:]) ** 2, axis=1))))
-    u = np.asarray(thrust_vectors, dtype=float).reshape(-1, 6)
-    tail = ts >= ts[-1] - 1.0
-    u_end = u[tail].mean(axis=0)
-    effort = float(np.sqrt(np.mean(np.sum((u - u_end) ** 2, axis=1))))
+    above = _abs_deg(theta) >= SWING_THRESHOLD_DEG
+    rms1 = float(np.sqrt(np.mean(_row_sq(p1, ref, 0))))
+    rms2 = float(np.sqrt(np.mean(_row_sq(p2, ref, 3))))
+    u = Columns.of(thrust_vectors, 6)
+    u_end = u.rows(np.flatnonzero(ts >= ts[-1] - 1.0)).mean(axis=0)
+    # (u - u_end) ** 2 is (u_end - u) ** 2, bit for bit: the subtraction may go into u's column
+    effort = float(np.sqrt(np.mean(_sq_sum(6, lambda j: _minus(u_end[j], u, j)))))
     return FlightMetrics(
         arrival_s=arrival_time(ts, theta, p1, p2, xi1_target, xi2_target),
         time_above_5_deg_s=float(above.sum()) * dt,
         rms_tracking_m=(rms1, rms2),
-        min_tension_n=float(np.nanmin(cable_tensions))
-        if np.any(np.isfinite(cable_tensions))
-        else math.nan,
-        peak_tilt_deg=float(np.max(tilt_deg)),
-        peak_thrust=float(np.max(thrust)),
+        min_tension_n=_nanmin(Columns.of(cable_tensions)),
+        peak_tilt_deg=_max(Columns.of(tilt_deg)),
+        peak_thrust=_max(Columns.of(thrust)),
         control_effort_n=effort,
     )
 
@@ -249,22 +351,28 @@ def table_one(
     xi2 = np.asarray(xi2, dtype=float).reshape(-1, 3)
     if not (len(xi1) == len(xi2) == len(t)) or len(t) == 0:
         raise ValueError("positions and times must have the same, non-zero number of samples")
-    abs_deg = np.abs(np.degrees(theta))
-    e1 = np.abs(xi1 - np.asarray(xi1_d, dtype=float))
-    e2 = np.abs(xi2 - np.asarray(xi2_d, dtype=float))
+    abs_deg = _abs_deg(theta)
+    d1, d2 = np.asarray(xi1_d, dtype=float), np.asarray(xi2_d, dtype=float)
+
+    def error(xi: Vec, d: Vec, rows: Any) -> Vec:
+        # |xi - d| of the rows used only (a long record's (N, 3) would be tens of MB)
+        e: Vec = np.abs(xi[rows] - (d[rows] if d.ndim == 2 and len(d) == len(xi) else d))
+        return e
+
     in_window = (t >= window[0]) & (t <= window[1])
     if np.any(in_window):
-        m1 = tuple(float(v) for v in e1[in_window].mean(axis=0))
-        m2 = tuple(float(v) for v in e2[in_window].mean(axis=0))
+        m1 = tuple(float(v) for v in error(xi1, d1, in_window).mean(axis=0))
+        m2 = tuple(float(v) for v in error(xi2, d2, in_window).mean(axis=0))
     else:
         m1 = m2 = (math.nan,) * 3
+    e1, e2 = error(xi1, d1, -1), error(xi2, d2, -1)
     return TableOne(
         theta_max_deg=float(abs_deg.max()) if abs_deg.size else math.nan,
         theta_mean_deg=float(abs_deg.mean()) if abs_deg.size else math.nan,
         t_s=anti_swing_time(theta_t, theta, threshold_deg),
         e_xi1=m1,  # type: ignore[arg-type]
         e_xi2=m2,  # type: ignore[arg-type]
-        final_error_m=(float(np.linalg.norm(e1[-1])), float(np.linalg.norm(e2[-1]))),
+        final_error_m=(float(np.linalg.norm(e1)), float(np.linalg.norm(e2))),
     )
 
 

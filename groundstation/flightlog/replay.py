@@ -54,7 +54,7 @@ from groundstation.flightlog.reader import FlightLog, iter_messages, read_log
 from groundstation.flightlog.status import FlightStatus, flight_status
 
 if TYPE_CHECKING:
-    from groundstation.core.metrics import FlightMetrics, TableOne
+    from groundstation.core.metrics import Columns, FlightMetrics, TableOne
     from groundstation.core.references import Reference
 
 __all__ = [
@@ -229,7 +229,20 @@ def targets_from_log(log: FlightLog, t0_ns: int) -> tuple[Vec, Vec, str]:
 
 
 def _interp_rows(t_new: Vec, t: Vec, values: Vec) -> Vec:
-    return np.column_stack([np.interp(t_new, t, values[:, k]) for k in range(values.shape[1])])
+    out = np.empty((len(t_new), values.shape[1]))  # filled in place: no list of columns
+    for k in range(values.shape[1]):
+        out[:, k] = np.interp(t_new, t, values[:, k])
+    return out
+
+
+def _between(t: Vec, lo: float, hi: float, *, hi_closed: bool = False) -> slice | NDArray[np.bool_]:
+    """The rows of ``t`` in ``[lo, hi)`` (``[lo, hi]``): a slice (a view) when ``t`` is sorted,
+    as a channel's log times are, else a mask."""
+    if len(t) < 2 or bool(np.all(t[1:] >= t[:-1])):
+        i0 = int(np.searchsorted(t, lo, side="left"))
+        i1 = int(np.searchsorted(t, hi, side="right" if hi_closed else "left"))
+        return slice(i0, max(i0, i1))
+    return (t >= lo) & ((t <= hi) if hi_closed else (t < hi))
 
 
 def _finite_rows(t: Vec, values: Vec) -> tuple[Vec, Vec]:
@@ -263,10 +276,20 @@ def _measured_series(log: FlightLog, t0: int, t_end: int, notes: list[str]) -> F
     span = (t_end - t0) * 1e-9
     # Quadrotor 2 is interpolated onto quadrotor 1's samples, both inside the
     # window (a sample of the next phase must not leak in), never extrapolated.
-    in2 = (t2 >= 0.0) & (t2 < span)
+    in2 = _between(t2, 0.0, span)
     t2, p2 = t2[in2], p2[in2]
-    keep = (t1 >= 0.0) & (t1 < span)
-    keep &= (t1 >= t2[0]) & (t1 <= t2[-1]) if len(t2) else False
+    keep: slice | NDArray[np.bool_] = _between(t1, 0.0, span)
+    if not len(t2):
+        keep = slice(0, 0)
+    elif isinstance(keep, slice):
+        inner = _between(t1[keep], float(t2[0]), float(t2[-1]), hi_closed=True)
+        keep = (
+            slice(keep.start + inner.start, keep.start + inner.stop)
+            if isinstance(inner, slice)
+            else np.flatnonzero(inner) + keep.start
+        )
+    else:
+        keep &= (t1 >= t2[0]) & (t1 <= t2[-1])
     t_pos = t1[keep]
     if len(t_pos) == 0:
         raise ReplayError(
@@ -281,8 +304,8 @@ def _measured_series(log: FlightLog, t0: int, t_end: int, notes: list[str]) -> F
         ts, th = _finite_rows(inputs.times(t0), inputs.field("swing_angle"))
     else:
         raise ReplayError(f"{log.path}: no swing samples and no control input")
-    sel = (ts >= 0.0) & (ts < span)
-    if not np.any(sel):
+    sel = _between(ts, 0.0, span)
+    if not len(ts[sel]):
         raise ReplayError(f"{log.path}: no swing samples in the transport phase")
     return FlightSeries("measured", t_pos, p1[keep], xi2, ts[sel], th[sel])
 
@@ -299,6 +322,8 @@ def _truth_series(log: FlightLog, t0: int, t_end: int) -> FlightSeries | None:
     ok = np.isfinite(th) & np.all(np.isfinite(xi1), axis=1) & np.all(np.isfinite(xi2), axis=1)
     if not np.any(ok):
         return None
+    if ok.all():  # the usual case: views, no copies
+        return FlightSeries("truth", t, xi1, xi2, t, th)
     return FlightSeries("truth", t[ok], xi1[ok], xi2[ok], t[ok], th[ok])
 
 
@@ -347,54 +372,88 @@ def flight_tables(log: FlightLog | str | Path, *, for_plots: bool = False) -> Re
     )
 
 
-def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, rows: Vec) -> Vec:
-    """``rows`` (one per message of ``topic``) in the window, interpolated onto ``t``."""
+#: Samples interpolated at once by :func:`_on` (bounds np.interp's temporaries).
+_INTERP_BLOCK = 1 << 15
+
+
+def _on(t: Vec, log: FlightLog, topic: str, t0: int, t_end: int, *fields: Vec) -> Columns:
+    """``fields`` (rows, one per message of ``topic``, side by side) in the window, interpolated
+    onto ``t`` a column at a time: the ``(len(t), width)`` array is never made whole."""
+    from groundstation.core.metrics import Columns
+
     tl = log.topic(topic)
     sel = _span(tl.log_time_ns, t0, t_end)
-    width = int(np.prod(rows.shape[1:])) if rows.ndim > 1 else 1
-    tt = (tl.log_time_ns[sel] - t0).astype(np.float64) * 1e-9
-    if tt.size == 0:  # a flight that ended before any message of the window
-        return np.full((len(t), width), np.nan)
-    tt, vv = _finite_rows(tt, rows[sel].reshape(len(tt), width))
-    if len(tt) == 0:
-        return np.full((len(t), width), np.nan)
-    return _interp_rows(t, tt, vv)
+    parts = [f[sel].reshape(sel.stop - sel.start, -1) for f in fields]
+    width = sum(p.shape[1] for p in parts)
+    if sel.stop == sel.start:  # a flight that ended before any message of the window
+        return Columns.nan(len(t), width)
+    ok = np.ones(sel.stop - sel.start, dtype=bool)  # (log times are integers: finite)
+    for p in parts:
+        ok &= np.all(np.isfinite(p), axis=1)
+    keep = None if ok.all() else np.flatnonzero(ok)  # the usual case: no copies
+    if keep is not None and len(keep) == 0:
+        return Columns.nan(len(t), width)
+    cols = [(p, k) for p in parts for k in range(p.shape[1])]
+
+    def times() -> Vec:
+        # Made again for each column: the sources' times held at once would be N each.
+        tt = (tl.log_time_ns[sel] - t0).astype(np.float64)
+        tt *= 1e-9
+        return tt if keep is None else tt[keep]
+
+    def values(j: int) -> Vec:
+        p, k = cols[j]
+        return p[:, k] if keep is None else p[keep, k]
+
+    def column(j: int) -> Vec:
+        # Onto a block of t at a time: np.interp onto all of t would precompute the slopes
+        # of every interval (N more); the values are the same.
+        tt, fp = times(), np.ascontiguousarray(values(j))
+        out = np.empty(len(t))
+        for i in range(0, len(t), _INTERP_BLOCK):
+            out[i : i + _INTERP_BLOCK] = np.interp(t[i : i + _INTERP_BLOCK], tt, fp)
+        return out
+
+    def rows(index: NDArray[np.intp]) -> Vec:
+        out = np.empty((len(index), width))
+        tt = times()
+        for j in range(width):
+            out[:, j] = np.interp(t[index], tt, values(j))
+        return out
+
+    return Columns(width, column, rows, fresh=True)
 
 
 def _flight_metrics(
     log: FlightLog, s: FlightSeries, t0: int, t_end: int, targets: tuple[Vec, Vec]
 ) -> FlightMetrics:
     """The transport metrics of one source (module docstring)."""
-    from groundstation.core.metrics import flight_metrics
+    from groundstation.core.metrics import Columns, flight_metrics
 
     theta = np.interp(s.t, s.swing_t, s.swing_angle)
     inputs = log.topic(logschema.CONTROL_INPUT_TOPIC)
     outputs = log.topic(logschema.CONTROL_OUTPUT_TOPIC)
-    desired = (
-        np.column_stack([inputs.field("xi1_d"), inputs.field("xi2_d")]) if len(inputs) else None
-    )
-    xi_d = (
-        _on(s.t, log, logschema.CONTROL_INPUT_TOPIC, t0, t_end, desired)
-        if desired is not None and desired.ndim == 2 and desired.shape[1] == 6
-        else np.full((len(s.t), 6), np.nan)
-    )
     n = len(s.t)
-    u = np.full((n, 6), np.nan)
-    tilt = np.full((n, 2), np.nan)
-    thrust = np.full((n, 2), np.nan)
+    desired = (inputs.field("xi1_d"), inputs.field("xi2_d")) if len(inputs) else ()
+    xi_d = (
+        _on(s.t, log, logschema.CONTROL_INPUT_TOPIC, t0, t_end, *desired)
+        if desired and sum(int(np.prod(d.shape[1:])) for d in desired) == 6
+        else Columns.nan(n, 6)
+    )
+    u, tilt, thrust = Columns.nan(n, 6), Columns.nan(n, 2), Columns.nan(n, 2)
     if len(outputs):
-        per = np.column_stack(
-            [
-                _column(outputs.field(f"setpoints.{i}.{k}"), len(outputs))
-                for i in (0, 1)
-                for k in ("tilt_deg", "thrust_normalised")
-            ]
-        )
+        per = {
+            (i, k): _column(outputs.field(f"setpoints.{i}.{k}"), len(outputs))
+            for i in (0, 1)
+            for k in ("tilt_deg", "thrust_normalised")
+        }
         topic = logschema.CONTROL_OUTPUT_TOPIC
         u = _on(s.t, log, topic, t0, t_end, outputs.field("thrust_vectors"))
-        tilt = _on(s.t, log, topic, t0, t_end, per[:, [0, 2]])
-        thrust = _on(s.t, log, topic, t0, t_end, per[:, [1, 3]])
-    tension = np.full((n, 2), np.nan)
+        tilt = _on(s.t, log, topic, t0, t_end, per[0, "tilt_deg"], per[1, "tilt_deg"])
+        thrust = _on(
+            s.t, log, topic, t0, t_end, per[0, "thrust_normalised"], per[1, "thrust_normalised"]
+        )
+    tension = Columns.nan(n, 2)
     truth = log.topic(logschema.TRUTH_TOPIC)
     if len(truth):
         tension = _on(s.t, log, logschema.TRUTH_TOPIC, t0, t_end, truth.field("cable_tensions"))
@@ -431,7 +490,7 @@ TABLE_FIELDS: dict[str, tuple[str, ...]] = {
         "setpoints.1.tilt_deg",
         "setpoints.1.thrust_normalised",
     ),
-    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions", "t_sim_s"),
+    logschema.TRUTH_TOPIC: ("xi1", "xi2", "swing_angle", "cable_tensions"),
 }
 
 
