@@ -3,7 +3,13 @@
 :func:`read_columns` walks the MCAP file's records once, chunk by chunk (each chunk
 decompressed, parsed and dropped), and keeps per channel only its log times and the
 fields asked for, as packed float64 columns: not the raw bytes, not the decoded
-messages. A 1-hour log then takes about what its numbers take (8 bytes each), not the
+messages. A chunk's messages are found by the message indexes that follow it (numpy
+over the offsets, checked against the records' bytes; a chunk without them, or whose
+indexes do not describe it, is walked record by record), and of a block of one
+channel's messages only the asked-for top-level fields are decoded
+(:func:`~groundstation.flightlog.jsonscan.top_level_values`; a block it cannot read so
+simply is decoded whole, message by message). The columns are allocated once, at the
+message counts of the summary's statistics. A 1-hour log then takes about what its numbers take (8 bytes each), not the
 gigabytes of Python objects :func:`~groundstation.flightlog.reader.read_log` builds for
 every message. Channels named in ``whole`` keep their decoded messages (the small
 ones: mission events). Fields are dotted paths; a number picks a list item
@@ -367,7 +373,7 @@ class _Reader:
     def file(self, f: Any) -> bool:
         """Read the file's records in order, one at a time; True once the footer was read.
 
-        Only one chunk (about a megabyte) is in memory at a time.
+        Only one chunk is in memory at a time (a second of flight from the recorder).
         """
         size = os.fstat(f.fileno()).st_size
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:

@@ -39,7 +39,7 @@ _QUOTE, _COLON, _COMMA = 0x22, 0x3A, 0x2C
 #: ``b & 0xD9 == 0x59`` for the four brackets (and Y, _, y, DEL: removed after): two
 #: passes over the bytes, where a table lookup costs several times more.
 _BRACKET_MASK, _BRACKET_BITS = 0xD9, 0x59
-_DEPTH = np.zeros(256, np.int64)
+_DEPTH = np.zeros(256, np.int32)
 _DEPTH[[ord("{"), ord("[")]] = 1
 _DEPTH[[ord("}"), ord("]")]] = -1
 
@@ -65,11 +65,10 @@ def top_level_values(
         (the caller decodes it whole).
     """
     n = len(starts)
-    if n == 0 or any(not _plain(k) for k in keys):
+    # A backslash: an escaped quote would pair strings wrongly.
+    if n == 0 or b"\\" in block or any(not _plain(k) for k in keys):
         return None
     u8 = np.frombuffer(block, np.uint8)
-    if np.any(u8 == 0x5C):  # a backslash: an escaped quote would pair strings wrongly
-        return None
     ends = np.append(starts[1:], len(block))
     quotes = np.flatnonzero(u8 == _QUOTE)
     # Strings pair up inside each object.
@@ -77,19 +76,22 @@ def top_level_values(
         return None
     br = np.flatnonzero((u8 & _BRACKET_MASK) == _BRACKET_BITS)
     delta = _DEPTH[u8[br]]
-    br, delta = br[delta != 0], delta[delta != 0]
+    real = delta != 0
+    br, delta = br[real], delta[real]
     # Quotes and brackets in one sorted stream (a merge of two sorted runs: faster than
     # searching one in the other): a bracket after an odd number of quotes is in a string.
     nq = len(quotes)
-    order = np.argsort(np.concatenate([quotes, br]), kind="stable")
+    events = np.concatenate([quotes, br])
+    order = np.argsort(events, kind="stable")
     is_quote = order < nq
-    step = np.concatenate([np.zeros(nq, np.int64), delta])[order]
-    in_string = np.cumsum(is_quote) % 2 == 1  # (a quote itself: odd when it opens)
-    step[in_string & ~is_quote] = 0
-    depth_all = np.cumsum(step)  # after each event: a quote's is the depth it is at
-    bracket = ~is_quote & ~in_string
-    br = np.concatenate([quotes, br])[order][bracket]
-    depth, before = depth_all[bracket], (depth_all - step)[bracket]
+    step = np.concatenate([np.zeros(nq, np.int32), delta])[order]
+    in_string = (np.cumsum(is_quote, dtype=np.int32) & 1).astype(bool)  # a quote: odd if it opens
+    bracket = ~(is_quote | in_string)
+    step *= bracket
+    depth_all = np.cumsum(step, dtype=np.int32)  # after each event: a quote's is its depth
+    br = events[order[bracket]]
+    depth = depth_all[bracket]
+    before = depth - step[bracket]
     # Each object is one balanced {...}: depth 0 exactly at its first and last byte.
     if (
         np.any(u8[starts] != ord("{"))
