@@ -103,7 +103,9 @@ def test_a_truncated_log_falls_back_to_read_log(tmp_path):
     assert not log.complete and "truncated" in (log.note or "")
 
 
-def _write_mcap(path, messages, *, chunk_size, index=True, statistics=True, compact=True):
+def _write_mcap(
+    path, messages, *, chunk_size, index=True, statistics=True, compact=True, chunked=True
+):
     """A JSON MCAP file written with the mcap library directly (chunking chosen here);
     compact JSON as the recorder writes, else with spaces (the locator leaves it to a whole
     decode)."""
@@ -119,6 +121,7 @@ def _write_mcap(path, messages, *, chunk_size, index=True, statistics=True, comp
             index_types=IndexType.ALL if index else IndexType.NONE,
             use_statistics=statistics,
             use_summary_offsets=statistics,
+            use_chunking=chunked,
         )
         w.start()
         sid = w.register_schema("s", "jsonschema", b"{}")
@@ -152,6 +155,7 @@ def _messages(n=900):
         {"chunk_size": 4000, "index": False},  # no message indexes: record by record
         {"chunk_size": 1 << 20, "statistics": False},  # no counts: the columns grow
         {"chunk_size": 4000, "compact": False},  # JSON with spaces: decoded whole
+        {"chunk_size": 4000, "chunked": False},  # messages outside chunks
     ],
 )
 def test_columns_equal_read_log_across_chunks(tmp_path, how):

@@ -9,11 +9,11 @@ indexes do not describe it, is walked record by record), and of a block of one
 channel's messages only the asked-for top-level fields are decoded
 (:func:`~groundstation.flightlog.jsonscan.top_level_values`; a block it cannot read so
 simply is decoded whole, message by message). The columns are allocated once, at the
-message counts of the summary's statistics. A 1-hour log then takes about what its numbers take (8 bytes each), not the
-gigabytes of Python objects :func:`~groundstation.flightlog.reader.read_log` builds for
-every message. Channels named in ``whole`` keep their decoded messages (the small
-ones: mission events). Fields are dotted paths; a number picks a list item
-(``setpoints.0.tilt_deg``).
+message counts of the summary's statistics. A 1-hour log then takes about what its
+numbers take (8 bytes each), not the gigabytes of Python objects
+:func:`~groundstation.flightlog.reader.read_log` builds for every message. Channels
+named in ``whole`` keep their decoded messages (the small ones: mission events).
+Fields are dotted paths; a number picks a list item (``setpoints.0.tilt_deg``).
 
 The result is a :class:`~groundstation.flightlog.reader.FlightLog` whose
 :class:`~groundstation.flightlog.reader.TopicLog` answer ``field`` from the columns.
