@@ -253,8 +253,12 @@ async def one_run(
             marks["thr0"] = thread_cpu(os.getpid())
             if profiler is not None:
                 profiler.enable()  # this thread only: the event loop's
+            # Coarse until just before the transport's end (a poll must not cost the loop it
+            # measures), then fine: the end snapshot must come before the links are torn down,
+            # or the threads of MAVSDK that have exited are missing from the split.
+            await asyncio.sleep(max(0.0, mission.duration_s - 0.2))
             while runner.phase == "transport":
-                await asyncio.sleep(0.05)  # coarse: a poll must not cost the loop it measures
+                await asyncio.sleep(0.001)
             if profiler is not None:
                 profiler.disable()
             marks["t1"], marks["cpu1"] = time.monotonic(), snapshot_cpu()
