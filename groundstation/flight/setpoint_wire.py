@@ -27,7 +27,7 @@ __all__ = ["SETPOINT_COMPID", "pack_attitude_target", "SetpointSocket", "x25_crc
 #: MAV_COMP_ID_USER1: TwinLift's control loop (MAVSDK itself is 190, the routers 191/240).
 SETPOINT_COMPID = 25
 _MSGID = 82  # SET_ATTITUDE_TARGET
-_CRC_EXTRA = 49
+_CRC_EXTRA_BYTE = bytes((49,))  # SET_ATTITUDE_TARGET's CRC_EXTRA
 #: time_boot_ms, q[4], body rates[3], thrust, target_system, target_component, type_mask
 _PAYLOAD = struct.Struct("<IffffffffBBB")
 _HEADER = struct.Struct("<BBBBBBBHB")
@@ -86,7 +86,7 @@ def pack_attitude_target(
     header = _HEADER.pack(
         0xFD, len(payload), 0, 0, seq & 0xFF, sysid, compid, _MSGID & 0xFFFF, _MSGID >> 16
     )
-    crc = x25_crc(bytes((_CRC_EXTRA,)), x25_crc(payload, x25_crc(header[1:])))
+    crc = x25_crc(header[1:] + payload + _CRC_EXTRA_BYTE)  # the checksum skips the magic byte
     return header + payload + struct.pack("<H", crc)
 
 
