@@ -156,6 +156,12 @@ class Link:
         #: short serial writes, ICMP errors reported later (the caller counts
         #: the ``False`` returns).
         self.send_errors = 0
+        #: The addresses of every socket of this process's router (shared, filled once
+        #: all its links are open): a datagram from one of them is the router talking
+        #: to itself through a port another of its sockets holds, never a peer.
+        self.own_addresses: set[tuple[str, int]] = set()
+        #: Datagrams dropped because they came from :attr:`own_addresses`.
+        self.own_datagrams = 0
 
     def deliver(self, data: bytes) -> None:
         """Hand received bytes to ``on_data`` (the adapters call it for every read).
@@ -268,7 +274,11 @@ class UdpLink(Link):
         try:
             sock.setblocking(False)
             if self.spec.kind == "udpin":
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                if self.spec.port:
+                    # A router restarted on its fixed port binds it again at once.
+                    # Never on port 0: the kernel may then hand out a port another
+                    # SO_REUSEADDR socket holds, and the two share it silently.
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 sock.bind((self.spec.host, self.spec.port))
             else:
                 local = (
@@ -286,6 +296,20 @@ class UdpLink(Link):
         self._transport = transport
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.own_addresses and is_own_address(addr, self.own_addresses):
+            # A port collision (two programs handed the same free port): taking this
+            # sender as the peer would make the router talk to itself.
+            self.own_datagrams += 1
+            if self.own_datagrams == 1 or self.own_datagrams % 1000 == 0:
+                log.warning(
+                    "%s: %d datagram(s) from this router's own socket %s:%d dropped: "
+                    "another endpoint of this router is bound to that port (a port collision)",
+                    self.address,
+                    self.own_datagrams,
+                    addr[0],
+                    addr[1],
+                )
+            return
         if self.spec.kind == "udpin":
             if self.peer_needs_proof:
                 self._sender = addr  # the router calls accept_sender() if it is genuine
@@ -459,6 +483,16 @@ class SerialLink(Link):
         if self._task is not None:
             self._task.cancel()
         self._drop_port()
+
+
+def is_own_address(addr: tuple[str, int], own: set[tuple[str, int]]) -> bool:
+    """Whether a datagram's source ``addr`` is one of the sockets in ``own``.
+
+    A socket bound to the wildcard address sends from whichever address the route
+    picks, so only its port is compared.
+    """
+    host, port = addr[0], addr[1]
+    return any(p == port and (h == host or h == "0.0.0.0") for h, p in own)
 
 
 def make_link(

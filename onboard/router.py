@@ -191,6 +191,12 @@ class Router:
             for link in opened:
                 link.close()
             raise
+        own: set[tuple[str, int]] = set()
+        for link in opened:
+            bound = getattr(link, "local_socket", None)
+            if bound is not None:
+                own.add((str(bound[0]), int(bound[1])))
+            link.own_addresses = own  # one set, shared: a datagram from any of them loops
         self.reporter.start()
         self.gate.start()
         loop = asyncio.get_running_loop()
@@ -404,12 +410,18 @@ class Router:
             "role": self.role.value,
             "uptime_s": round(self.reporter.uptime_s(), 3),
             "vehicle_sysid": self.vehicle.sysid,
-            "local": {"endpoint": self.local_address, "link_up": self.local_link_up},
+            "local": {
+                "endpoint": self.local_address,
+                "link_up": self.local_link_up,
+                "peer": _address(getattr(self._local, "peer", None)),
+            },
             "network": self.network_addresses,
             # Where each network link is bound and whom it talks to: a ``udpin`` follows
             # the last verified sender, so a change of peer is a second genuine source.
             "network_links": [_link_status(n) for n in self._network],
             "internal_errors": sum(link.internal_errors for link in (self._local, *self._network)),
+            # Datagrams from this router's own sockets (a port collision), on any link.
+            "own_datagrams": sum(link.own_datagrams for link in (self._local, *self._network)),
             "from_local": local,
             "from_network": network,
             "signing": self.hop.status(),
@@ -432,4 +444,5 @@ def _link_status(link: Link) -> dict[str, Any]:
         "endpoint": link.address,
         "local": _address(getattr(link, "local_socket", None)),
         "peer": _address(getattr(link, "peer", None)),
+        "own_datagrams": link.own_datagrams,
     }

@@ -43,7 +43,12 @@ from groundstation.core.local_frame import LocalFrame
 from sim_bridge.config import EmulatorConfig
 from sim_bridge.errors import SimBridgeError
 from twinlift import aio as twinlift_aio
-from twinlift.procs import ChildProcess, ChildProcessError, console_command, free_udp_port
+from twinlift.procs import (
+    ChildProcess,
+    ChildProcessError,
+    UdpPortReservation,
+    console_command,
+)
 from twinlift.tables import dump_toml
 
 if TYPE_CHECKING:
@@ -128,6 +133,7 @@ class EmulatedStack:
         self.start_timeout_s = start_timeout_s
         self.children: list[ChildProcess] = []
         self.broker: Broker | None = None
+        self._reserved: UdpPortReservation | None = None
         self.mission_path: Path | None = None
         self.imu_pty: str | None = None
         #: Keys and broker credentials (signing unless ``insecure``).
@@ -145,8 +151,11 @@ class EmulatedStack:
         sec.make_keys()
         broker = self.broker = sec.start_broker()
         # With routers: where each vehicle's router sends, the ground station's routers listen.
-        gs_ports = [free_udp_port(), free_udp_port()]
-        truth_port = free_udp_port()
+        # Held until they bind them: a port picked and released now could be any
+        # process's ephemeral port by then, and a router sharing it talks to itself.
+        self._reserved = UdpPortReservation(3)
+        gs_ports = self._reserved.ports[:2]
+        truth_port = self._reserved.ports[2]
         fc_ports = list(gs_ports)
         if self.routers:
             fc_ports = []
@@ -318,6 +327,8 @@ class EmulatedStack:
             c.stop()
         if self.broker is not None:
             self.broker.close()
+        if self._reserved is not None:
+            self._reserved.close()
 
     def __enter__(self) -> EmulatedStack:
         try:

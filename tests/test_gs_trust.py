@@ -231,6 +231,17 @@ def test_a_new_peer_of_the_ground_router_is_reported():
     assert h.snapshot(1.0)["peer_changes"] == 1
 
 
+def test_a_ground_router_talking_to_itself_is_a_warning():
+    h = LinkHealth(0, 1)
+    status = _status(10, 0)
+    h.router_status(0.0, status)
+    status["own_datagrams"] = 3
+    notes = h.router_status(1.0, status)
+    assert [n.kind for n in notes] == ["warning"]
+    assert "3 datagrams from its own sockets" in notes[0].message
+    assert h.router_status(2.0, status) == []  # said once, not at every status
+
+
 def test_gaps_start_and_end():
     h = LinkHealth(0, 1, gap_s=0.5)
     assert h.telemetry(10.0, 9.99) == []

@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from twinlift.errors import TwinLiftError
@@ -42,6 +42,7 @@ __all__ = [
     "free_udp_port",
     "free_udp_ports",
     "free_tcp_port",
+    "UdpPortReservation",
 ]
 
 #: Console scripts of the installed distribution and the module each runs.
@@ -57,18 +58,71 @@ class ChildProcessError(TwinLiftError):  # noqa: A001 - ours, under TwinLiftErro
     """A child could not be started, died early or did not print what it should."""
 
 
-def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct UDP ports free on ``host`` now (bound together, then released)."""
+def free_udp_ports(n: int, host: str = "127.0.0.1", avoid: Iterable[int] = ()) -> list[int]:
+    """``n`` distinct UDP ports free on ``host`` now (bound together, then released).
+
+    ``avoid``: ports not to return although free now, such as ports already handed to
+    another program that has not bound them yet.
+    """
+    avoided = set(avoid)
     socks = []
     try:
-        for _ in range(n):
+        ports: list[int] = []
+        while len(ports) < n:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind((host, 0))
-            socks.append(s)
-        return [int(s.getsockname()[1]) for s in socks]
+            socks.append(s)  # held until the end, so the kernel never hands it out twice
+            port = int(s.getsockname()[1])
+            if port not in avoided:
+                ports.append(port)
+        return ports
     finally:
         for s in socks:
             s.close()
+
+
+class UdpPortReservation:
+    """UDP ports held bound (``SO_REUSEADDR``) until the program they are meant for binds them.
+
+    A port picked by :func:`free_udp_ports` is released at once, so any bind to port 0
+    before its real owner binds it (a router's ephemeral port, another picker) can be
+    handed the same port: two programs then share it and talk to themselves. A
+    reservation keeps the port in use: the kernel gives it to nobody, and a later bind
+    with ``SO_REUSEADDR`` (TwinLift's ``udpin`` endpoints, the truth receiver) still
+    succeeds and from then on receives every datagram (Linux delivers to the newest of
+    such sockets). The reservation never reads; :meth:`close` it when the run ends.
+
+    Only binds that set ``SO_REUSEADDR`` themselves can still land on a held port, so
+    TwinLift never sets it on a port-0 bind (:class:`onboard.endpoints.UdpLink`).
+    """
+
+    def __init__(self, n: int, host: str = "127.0.0.1") -> None:
+        self._socks: list[socket.socket] = []
+        try:
+            for _ in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._socks.append(s)
+                # Bound first, flagged after: a port-0 bind that sets SO_REUSEADDR
+                # first may be handed a port other SO_REUSEADDR sockets hold.
+                s.bind((host, 0))
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        except BaseException:
+            self.close()
+            raise
+        #: The reserved ports, in order.
+        self.ports = [int(s.getsockname()[1]) for s in self._socks]
+
+    def close(self) -> None:
+        """Release the ports."""
+        for s in self._socks:
+            s.close()
+        self._socks = []
+
+    def __enter__(self) -> UdpPortReservation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:

@@ -260,7 +260,9 @@ class GroundRouters:
             else Path(tempfile.mkdtemp(prefix="twinlift-gs-routers-"))
         )
         self.workdir.mkdir(mode=0o700, parents=True, exist_ok=True)
-        ports = free_udp_ports(2)
+        # Not a port the links name: those belong to programs that may not have bound
+        # them yet (the routers' own network ports, the truth receiver).
+        ports = free_udp_ports(2, avoid=_named_ports((*links.vehicles, links.truth)))
         keys: Sequence[str | None] = (
             links.keys if links.keys is not None and not links.insecure else (None, None)
         )
@@ -384,3 +386,13 @@ class GroundRouters:
             with contextlib.suppress(BaseException):
                 await task
         await asyncio.to_thread(self.stop)
+
+
+def _named_ports(urls: Sequence[str]) -> set[int]:
+    """The ports of ``urls`` that end in ``:PORT`` (``udpin://H:P``, ``udp://H:P``...)."""
+    ports = set()
+    for url in urls:
+        port = url.rpartition(":")[2]
+        if port.isdigit():
+            ports.add(int(port))
+    return ports

@@ -120,6 +120,8 @@ class LinkHealth:
         #: The vehicle router's address, as the ground router last verified it.
         self.peer: str | None = None
         self.peer_changes = 0
+        #: Datagrams the ground router dropped as its own (a port collision).
+        self.own_datagrams = 0
         self._named: dict[str, int] = {}
         self._up_frames: int | None = None
         self._router_seen = False
@@ -159,6 +161,18 @@ class LinkHealth:
                 )
             )
         self.foreign = max(self.foreign, foreign)
+        looped = _int(status.get("own_datagrams"))
+        if looped > self.own_datagrams:
+            notes.append(
+                LinkNote(
+                    "warning",
+                    f"{self.label}: the ground router dropped {looped - self.own_datagrams} "
+                    "datagrams from its own sockets: two of its endpoints share a port (a port "
+                    "collision), so it is talking to itself",
+                    {"own_datagrams": looped},
+                )
+            )
+        self.own_datagrams = max(self.own_datagrams, looped)
         link = status.get("link")
         if isinstance(link, Mapping):
             rtt = link.get("rtt_ms_last")

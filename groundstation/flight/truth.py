@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -75,11 +76,18 @@ async def listen_for_truth(
 ) -> asyncio.DatagramTransport:
     """Listen on ``links.truth`` (``udp://HOST:PORT``); a busy port is a :class:`PreflightError`."""
     host, port = parse_host_port(url, "links.truth")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        # SO_REUSEADDR: `sim` holds the port reserved until this bind takes it over
+        # (twinlift.procs.UdpPortReservation).
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.setblocking(False)
         transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(
-            lambda: TruthReceiver(on_message), local_addr=(host, port)
+            lambda: TruthReceiver(on_message), sock=sock
         )
     except OSError as e:
+        sock.close()
         raise PreflightError(
             f'links.truth: cannot listen on {url} ({e}); free the port or set links.truth = ""'
         ) from e
