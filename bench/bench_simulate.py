@@ -7,6 +7,11 @@ Each flight is timed after a warm-up flight (imports, the compiled world's cache
 process pays them once, printed separately), best of ``--repeat``. CPU time is the
 figure on a shared machine: other processes stretch the wall time, not the CPU time
 (the load average is printed).
+
+Where one flight's time goes (py-spy, the 25 s flights only, not the imports)::
+
+    .venv/bin/py-spy record -r 500 -f raw -o /tmp/adaptive.raw -- \
+        .venv/bin/python bench/bench_simulate.py --mission indoor --controller adaptive --repeat 6
 """
 
 from __future__ import annotations
@@ -28,6 +33,10 @@ GOAL_S = 0.4
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="flights per case (best is kept)")
+    parser.add_argument(
+        "--controller", action="append", help="only this controller (repeatable; for profiling)"
+    )
+    parser.add_argument("--mission", action="append", help="only this mission (repeatable)")
     args = parser.parse_args(argv)
     t0, c0 = time.perf_counter(), time.process_time()
     simulate(load_mission("indoor"), "pid", 0.1)
@@ -36,9 +45,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{time.perf_counter() - t0:.2f} s wall, {time.process_time() - c0:.2f} s CPU"
     )
     ok = True
-    for mission_name in ("indoor", "outdoor"):
+    for mission_name in args.mission or ("indoor", "outdoor"):
         mission = load_mission(mission_name)
-        for controller in ("adaptive", "pid", "antiswing"):
+        for controller in args.controller or ("adaptive", "pid", "antiswing"):
             best = (1e9, 1e9)
             for _ in range(args.repeat):
                 c0 = time.process_time()
