@@ -488,11 +488,17 @@ class SerialLink(Link):
 def is_own_address(addr: tuple[str, int], own: set[tuple[str, int]]) -> bool:
     """Whether a datagram's source ``addr`` is one of the sockets in ``own``.
 
-    A socket bound to the wildcard address sends from whichever address the route
-    picks, so only its port is compared.
+    A socket bound to the wildcard address sends to itself from a loopback address.
+    A remote sender may well use the same port number (symmetric ``14550`` setups):
+    from another host it is never this socket.
     """
     host, port = addr[0], addr[1]
-    return any(p == port and (h == host or h == "0.0.0.0") for h, p in own)
+    for h, p in own:
+        if p != port:
+            continue
+        if h == host or (h == "0.0.0.0" and host.startswith("127.")):
+            return True
+    return False
 
 
 def make_link(

@@ -84,10 +84,12 @@ def _ignore(*_: object) -> None:
     pass
 
 
-def test_own_addresses_compare_the_port_and_a_wildcard_host() -> None:
+def test_own_addresses_are_this_hosts_sockets_not_a_remote_with_the_same_port() -> None:
     own = {("127.0.0.1", 4000), ("0.0.0.0", 5000)}
     assert is_own_address(("127.0.0.1", 4000), own)
-    assert is_own_address(("10.0.0.7", 5000), own)
+    assert is_own_address(("127.0.0.1", 5000), own)  # the wildcard socket, to itself
+    # A remote router with the same port number (symmetric setups) is a genuine peer.
+    assert not is_own_address(("10.0.0.7", 5000), own)
     assert not is_own_address(("10.0.0.7", 4000), own)
     assert not is_own_address(("127.0.0.1", 4001), own)
 
