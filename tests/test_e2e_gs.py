@@ -37,6 +37,7 @@ from support.field import ModeObserver  # noqa: E402
 from groundstation.flightlog.reader import channel_rates, iter_messages, read_log  # noqa: E402
 from groundstation.flightlog.schema import expected_rates  # noqa: E402
 from groundstation.missions import load_mission  # noqa: E402
+from sim_bridge.config import VioConfig  # noqa: E402
 from twinlift.tables import dump_toml  # noqa: E402
 
 VENV_BIN = Path(sys.executable).parent
@@ -246,18 +247,30 @@ def test_paper_missions_complete_with_decaying_swing(paper_flights, base, contro
     assert late < 0.5 * peak, (label, math.degrees(peak), math.degrees(late))
 
 
+#: The emulated VIO's position noise (sim_bridge.config.VioConfig, per axis, 1 sigma): the
+#: measured final error is the true one plus one sample of it.
+VIO_NOISE_M = VioConfig.position_noise_m
+
+
 @pytest.mark.parametrize(("base", "controller"), FLIGHTS)
 def test_paper_missions_reach_targets_within_5cm(paper_flights, base, controller):
     doc = paper_flights[base]["docs"][controller]
-    for source in ("measured", "truth"):
-        final = doc["table_one"][source]["final_error_m"]
-        if (base, controller) == ("outdoor", "adaptive"):
-            # As printed, (35) has no integral action: the outdoor world's steady 1 m/s wind
-            # leaves it off target by about rotor drag * wind / kp (8-11 cm; the offline
-            # simulator shows the same, tests/test_simulate.py). Assert that behaviour.
-            assert all(0.05 < f < 0.20 for f in final), (base, controller, source, final)
-        else:
-            assert max(final) < 0.05, (base, controller, source, final)
+    truth = doc["table_one"]["truth"]["final_error_m"]
+    measured = doc["table_one"]["measured"]["final_error_m"]
+    if (base, controller) == ("outdoor", "adaptive"):
+        # As printed, (35) has no integral action: the outdoor world's steady 1 m/s wind
+        # leaves it off target by about rotor drag * wind / kp (8-11 cm; the offline
+        # simulator shows the same, tests/test_simulate.py). Assert that behaviour.
+        assert all(0.05 < f < 0.20 for f in truth), (base, controller, truth)
+    else:
+        # Where the vehicles are: within 5 cm. (In the gusty outdoor world PID's error
+        # wanders 2-4 cm at 16 s, so the measured figure alone, 4.2/5.2 cm in one CI run
+        # with the truth at 4.1/4.1 cm, would judge the sensor's noise, not the flight.)
+        assert max(truth) < 0.05, (base, controller, truth)
+    # What the station measured agrees with the truth to the sensor's noise (5 sigma of
+    # the 3-axis norm): the final error is judged on what the vehicles did.
+    for m, t in zip(measured, truth, strict=True):
+        assert abs(m - t) < 5 * math.sqrt(3) * VIO_NOISE_M, (base, controller, measured, truth)
 
 
 def test_log_holds_every_channel_at_its_rate(paper_flights):

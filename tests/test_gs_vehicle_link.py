@@ -26,6 +26,7 @@ from groundstation.core.frames import (  # noqa: E402
     quat_from_euler_ned,
 )
 from groundstation.flight.vehicle_link import (  # noqa: E402
+    COMMAND_ATTEMPTS,
     VehicleCommandError,
     VehicleConnectError,
     VehicleLinkError,
@@ -48,6 +49,8 @@ class FakePx4:
     def __init__(self, gcs_port: int, sysid: int, *, refuse: set[int] = frozenset()) -> None:
         self.sysid = sysid
         self.refuse = set(refuse)
+        #: Commands to ignore (no ack), with how many of their copies: a lossy uplink.
+        self.deaf: dict[int, float] = {}
         self.position_ned = (1.0, 2.0, -3.0)
         self.velocity_ned = (0.1, 0.2, -0.3)
         self.q_ned = quat_from_euler_ned(0.1, -0.2, 0.3)
@@ -132,6 +135,9 @@ class FakePx4:
                 )
             )
             if cmd in (512, 511):  # MAVSDK's own requests: ignore quietly
+                return
+            if self.deaf.get(cmd, 0) > 0:
+                self.deaf[cmd] -= 1
                 return
             result = mav.MAV_RESULT_DENIED if cmd in self.refuse else mav.MAV_RESULT_ACCEPTED
             if result == mav.MAV_RESULT_ACCEPTED:
@@ -253,6 +259,34 @@ def test_commands_acked_and_refused(two_fakes):
                 await v2.land()
             with pytest.raises(VehicleLinkError, match="vehicle 2: mode never"):
                 await v2.wait_for(lambda s: s.flight_mode is FlightMode.LAND, 0.3, "mode never")
+
+    asyncio.run(main())
+
+
+def test_a_command_whose_ack_never_comes_is_sent_again_and_a_refusal_is_not(two_fakes):
+    """A lost round of MAVSDK's re-sends (a lossy uplink) must not end the flight."""
+    ports, (f1, f2) = two_fakes
+
+    async def main():
+        async with VehicleLinks(_urls(ports), (1, 2), timeout_s=10) as (v1, v2):
+            # Never acked: sent COMMAND_ATTEMPTS rounds, then a clear error.
+            f1.deaf[176] = math.inf
+            with pytest.raises(VehicleCommandError, match=f"{COMMAND_ATTEMPTS} times") as lost:
+                await v1.set_mode(FlightMode.OFFBOARD)
+            assert lost.value.unacknowledged
+            assert v1.command_retries == COMMAND_ATTEMPTS - 1
+            per_round = f1.commands.count(176) / COMMAND_ATTEMPTS
+            assert per_round >= 1 and per_round == int(per_round)
+            # One round lost: the next one is acked, and the mode changes.
+            f1.deaf[176] = per_round
+            await v1.set_mode(FlightMode.OFFBOARD)
+            await v1.wait_for(lambda s: s.flight_mode is FlightMode.OFFBOARD, 3.0, "offboard")
+            assert v1.command_retries == COMMAND_ATTEMPTS
+            # A refusal is an answer: asked once.
+            with pytest.raises(VehicleCommandError, match="refused") as refused:
+                await v2.land()
+            assert not refused.value.unacknowledged
+            assert f2.commands.count(21) == 1 and v2.command_retries == 0
 
     asyncio.run(main())
 

@@ -68,6 +68,11 @@ _MAV_CMD_COMPONENT_ARM_DISARM = 400
 _MAV_CMD_NAV_TAKEOFF = 22
 _MAV_CMD_NAV_LAND = 21
 _MAV_CMD_SET_MESSAGE_INTERVAL = 511
+#: Times a command goes out when no ack comes back (each time MAVSDK itself re-sends it
+#: a few times). At 30 % uplink loss one of MAVSDK's rounds is lost about 1 time in 40,
+#: which alone aborted a flight (tests/test_e2e_netns.py); PX4's commands here (mode,
+#: arm, land, takeoff) are idempotent, so asking again is safe. A refusal is not retried.
+COMMAND_ATTEMPTS = 3
 #: Streams PX4 sends on a companion link that the station never reads (ODOMETRY,
 #: ATTITUDE, GLOBAL_POSITION_INT): turned off, each frame of them would be signed,
 #: verified and parsed for nothing at every hop.
@@ -87,7 +92,14 @@ class VehicleConnectError(VehicleLinkError):
 
 
 class VehicleCommandError(VehicleLinkError):
-    """A command was refused or not acknowledged."""
+    """A command was refused or not acknowledged.
+
+    ``unacknowledged``: no ack came back (lost on a lossy link), as opposed to a refusal.
+    """
+
+    def __init__(self, message: str, *, unacknowledged: bool = False) -> None:
+        super().__init__(message)
+        self.unacknowledged = unacknowledged
 
 
 @dataclass(frozen=True)
@@ -251,6 +263,8 @@ class VehicleLink:
         self.attitude_history: collections.deque[AttitudeSample] = collections.deque(maxlen=history)
         self.status_events: collections.deque[StatusEvent] = collections.deque(maxlen=history)
         self.setpoints_sent = 0
+        #: Commands sent again because no ack came back (:data:`COMMAND_ATTEMPTS`).
+        self.command_retries = 0
         #: Setpoints with nowhere to go (the ground router between a death and its restart).
         self.setpoints_unsent = 0
         #: The loop's own sender to the ground router (None: through MAVSDK).
@@ -469,12 +483,20 @@ class VehicleLink:
         from mavsdk.plugins.mavlink_direct import MavlinkDirectError
 
         msg = self._command_message(command, params)
-        try:
-            ack = self._direct.send_command(msg)
-        except MavlinkDirectError as e:
-            raise VehicleCommandError(
-                f"vehicle {self.index + 1}: command {command} not acknowledged ({e.result.name})"
-            ) from e
+        for attempt in range(1, COMMAND_ATTEMPTS + 1):
+            try:
+                ack = self._direct.send_command(msg)
+                break
+            except MavlinkDirectError as e:
+                lost = e.result.name == "TIMEOUT"
+                if not lost or attempt == COMMAND_ATTEMPTS:
+                    rounds = f", {attempt} times" if lost else ""
+                    raise VehicleCommandError(
+                        f"vehicle {self.index + 1}: command {command} not acknowledged "
+                        f"({e.result.name}{rounds})",
+                        unacknowledged=lost,
+                    ) from e
+                self.command_retries += 1
         try:
             result = int(json.loads(ack.fields_json).get("result", -1))
         except (ValueError, TypeError) as e:
@@ -486,15 +508,19 @@ class VehicleLink:
                 f"vehicle {self.index + 1}: command {command} refused (MAV_RESULT {result})"
             )
 
-    async def command(self, command: int, *params: float, timeout_s: float = 5.0) -> None:
-        """Send COMMAND_LONG and wait for an accepting COMMAND_ACK (worker thread)."""
+    async def command(self, command: int, *params: float, timeout_s: float = 15.0) -> None:
+        """Send COMMAND_LONG and wait for an accepting COMMAND_ACK (worker thread).
+
+        Sent again, up to :data:`COMMAND_ATTEMPTS` times, while no ack comes back.
+        """
         try:
             await asyncio.wait_for(
                 asyncio.to_thread(self._command_blocking, command, params), timeout_s
             )
         except TimeoutError as e:
             raise VehicleCommandError(
-                f"vehicle {self.index + 1}: command {command}: no ack within {timeout_s} s"
+                f"vehicle {self.index + 1}: command {command}: no ack within {timeout_s} s",
+                unacknowledged=True,
             ) from e
 
     async def set_mode(self, mode: FlightMode) -> None:
