@@ -257,7 +257,14 @@ async def _client(
         assert first["op"] == "serverInfo"
         subscribed: dict[int, str] = {}
         while not enough(got):
-            frame = await asyncio.wait_for(ws.recv(), frame_timeout_s)
+            try:
+                frame = await asyncio.wait_for(ws.recv(), frame_timeout_s)
+            except websockets.ConnectionClosed:
+                # The server went away (the flight ended) first: say what had come.
+                counts = {topic: len(v) for topic, v in got.items()}
+                raise AssertionError(
+                    f"the server closed before enough had come: {counts} of {sorted(want)}"
+                ) from None
             if isinstance(frame, str):
                 doc = json.loads(frame)
                 if doc["op"] == "advertise":
@@ -546,7 +553,10 @@ def test_sim_streams_its_flight_live_to_a_foxglove_client(tmp_path):
     from twinlift.tables import dump_toml
 
     raw = json.loads(json.dumps(load_mission("indoor").raw))
-    raw["mission"].update(name="fox-e2e", duration_s=2.0)  # the shortest flight that transports
+    # A short transport. The planned path is in the scene's slow part (1 Hz), and a client
+    # that lags on a loaded machine loses messages (the SDK drops a slow client's oldest):
+    # 4 s gives it four or more chances, where 2 s once gave it none it received (ci9).
+    raw["mission"].update(name="fox-e2e", duration_s=4.0)
     raw["flight"] = {"hover_s": 0.0, "land": False}
     # Not the subject: a swing sample late under the machine's load flies on.
     raw["policy"] = {"stale_swing": "continue", "stale_grace_s": 0.5}
