@@ -68,10 +68,10 @@ _MAV_CMD_COMPONENT_ARM_DISARM = 400
 _MAV_CMD_NAV_TAKEOFF = 22
 _MAV_CMD_NAV_LAND = 21
 _MAV_CMD_SET_MESSAGE_INTERVAL = 511
-#: Times a command goes out when no ack comes back (each time MAVSDK itself re-sends it
-#: a few times). At 30 % uplink loss one of MAVSDK's rounds is lost about 1 time in 40,
-#: which alone aborted a flight (tests/test_e2e_netns.py); PX4's commands here (mode,
-#: arm, land, takeoff) are idempotent, so asking again is safe. A refusal is not retried.
+#: Times a command goes out when no ack comes back (each round, MAVSDK itself sends it 4
+#: times over 2 s). At 30 % uplink loss a whole round is lost about 1 time in 120, which
+#: alone aborted a flight (tests/test_e2e_netns.py); PX4's commands here (mode, arm,
+#: land, takeoff) are idempotent, so asking again is safe. A refusal is not retried.
 COMMAND_ATTEMPTS = 3
 #: Streams PX4 sends on a companion link that the station never reads (ODOMETRY,
 #: ATTITUDE, GLOBAL_POSITION_INT): turned off, each frame of them would be signed,
