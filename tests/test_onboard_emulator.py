@@ -89,7 +89,7 @@ def stack(
             gcs.plan.mode = "live"
             wait_until(lambda: len(gcs.messages("HEARTBEAT")) > 1, 5, "link up")
             t = time.monotonic()
-            gcs.request_offboard()
+            gcs.enter_offboard()
             _mode_at(gcs, t, is_offboard)
             time.sleep(0.5)  # a healthy stream: the vehicle stays in OFFBOARD
             assert is_offboard(gcs.messages("HEARTBEAT")[-1].msg.custom_mode)
@@ -132,12 +132,9 @@ def test_restarted_ground_station_takes_over_the_emulated_vehicle(
     with FakeGroundStation(port=port, target_sysid=sysid, key=signing[1]) as gcs2:
         gcs2.wait_for("HEARTBEAT", _autopilot_heartbeat, timeout=5)
         gcs2.plan.mode = "live"
-        time.sleep(0.1)
         t = time.monotonic()
-        gcs2.request_offboard()
+        gcs2.enter_offboard()  # refused until the new stream is live, then accepted
         back = _mode_at(gcs2, t, is_offboard)
-        ack = gcs2.wait_for("COMMAND_ACK", lambda m: m.command == 176, timeout=2, since=t)
-        assert ack.msg.result == mavlink.MAV_RESULT_ACCEPTED
         time.sleep(0.8)
         later = [r for r in gcs2.messages("HEARTBEAT", since=back.t) if _autopilot_heartbeat(r.msg)]
         assert later and all(is_offboard(r.msg.custom_mode) for r in later)

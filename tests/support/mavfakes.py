@@ -377,6 +377,38 @@ class FakeGroundStation(MavSocket):
             time_boot_ms, self.target_sysid, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, thrust
         )
 
+    def enter_offboard(self, timeout_s: float = 10.0) -> Received:
+        """Ask for OFFBOARD until it is accepted; the accepting COMMAND_ACK.
+
+        PX4 (and the emulated one) refuses OFFBOARD until it has received a live
+        setpoint stream, and a router whose watchdog tripped drops commands until a
+        signed live stream is back: right after a stream starts, the first request can
+        be refused or go unanswered. Asked again after each refusal, or after a second
+        without an answer, as a ground station would, until ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        result = "no answer"
+        while time.monotonic() < deadline:
+            t = time.monotonic()
+            self.request_offboard()
+            try:
+                ack = self.wait_for(
+                    "COMMAND_ACK",
+                    lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE,
+                    timeout=1.0,
+                    since=t,
+                )
+            except TimeoutError:
+                continue  # dropped (a locked router): that second was the wait
+            if ack.msg.result == mavlink.MAV_RESULT_ACCEPTED:
+                return ack
+            result = f"result {ack.msg.result}"
+            # Refused at once: ask again at the vehicle's next heartbeat.
+            self.wait_for(
+                "HEARTBEAT", lambda m: m.autopilot != mavlink.MAV_AUTOPILOT_INVALID, since=ack.t
+            )
+        raise AssertionError(f"OFFBOARD not accepted within {timeout_s} s ({result})")
+
     def request_offboard(self) -> bytes:
         """Send DO_SET_MODE OFFBOARD (as MAVSDK's ``offboard.start()``)."""
         return self.send(
